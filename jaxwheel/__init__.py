@@ -60,6 +60,10 @@ from ._hopf import (  # noqa: E402
     sign_changes as sign_changes,
     smooth_hopf as smooth_hopf,
 )
+from ._hunting_cycle import (  # noqa: E402
+    hunting_cycle as hunting_cycle,
+    HuntingCycle as HuntingCycle,
+)
 from ._integrate import (  # noqa: E402
     EventDrivenSolver as EventDrivenSolver,
     GeneralSection as GeneralSection,
@@ -91,6 +95,16 @@ from ._model import (  # noqa: E402
     stick_field as stick_field,
     switching_function as switching_function,
 )
+from ._objectives import (  # noqa: E402
+    AbstractObjective as AbstractObjective,
+    CycleAmplitude as CycleAmplitude,
+    CyclePeriod as CyclePeriod,
+    CycleStickTime as CycleStickTime,
+    HopfSpeed as HopfSpeed,
+    NonlinearCriticalSpeed as NonlinearCriticalSpeed,
+    objective_by_name as objective_by_name,
+    RMSResponse as RMSResponse,
+)
 from ._params import (  # noqa: E402
     broadcast_params as broadcast_params,
     check_params as check_params,
@@ -117,6 +131,11 @@ from ._poincare import (  # noqa: E402
     section_coordinates as section_coordinates,
     section_state as section_state,
 )
+from ._response import Response as Response, rms_response as rms_response  # noqa: E402
+from ._sensitivity import (  # noqa: E402
+    Sensitivity as Sensitivity,
+    sensitivity as sensitivity,
+)
 from ._simulate import simulate as simulate  # noqa: E402
 from ._solution import (  # noqa: E402
     RESULTS as RESULTS,
@@ -134,6 +153,7 @@ from ._system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
 )
+from ._tune import tune as tune, TuneResult as TuneResult  # noqa: E402
 
 
 __version__ = "0.1.0"

@@ -212,20 +212,20 @@ def _rk_step(tableau, f, x, k0, dt):
     for row in tableau.a_lower:
         xi = tuple(
             x[c] + dt * sum(float(a) * ks[j][c] for j, a in enumerate(row) if a != 0)
-            for c in range(4)
+            for c in range(len(x))
         )
         ks.append(f(xi))
 
     def combine(weights):
         return tuple(
             dt * sum(float(w) * ks[j][c] for j, w in enumerate(weights) if w != 0)
-            for c in range(4)
+            for c in range(len(x))
         )
 
     increment = combine(tableau.b_sol)
-    y1 = tuple(x[c] + increment[c] for c in range(4))
+    y1 = tuple(x[c] + increment[c] for c in range(len(x)))
     y_error = combine(tableau.b_error)
-    dense_k = tuple(jnp.stack([dt * k[c] for k in ks]) for c in range(4))
+    dense_k = tuple(jnp.stack([dt * k[c] for k in ks]) for c in range(len(x)))
     f1 = ks[-1] if tableau.fsal else f(y1)
     return y1, y_error, dense_k, f1
 
@@ -323,7 +323,7 @@ def _lane_step(
     has_event = has_event & accept
     theta_event = jnp.where(has_event, theta_event, dt)
     x_event = interp.evaluate(theta_event)
-    x_event = (x_event[0], jnp.zeros_like(x_event[1]), x_event[2], x_event[3])
+    x_event = (x_event[0], jnp.zeros_like(x_event[1]), *x_event[2:])
     mode_after, kind, f_event = system.after_event(x_event, lane.mode)
 
     theta_end = jnp.where(has_event, theta_event, dt)
@@ -374,7 +374,7 @@ def _lane_step(
         else:
             c = jnp.asarray(section.normal, dtype=dtype)
             d = jnp.asarray(section.offset, dtype=dtype)
-            height = lambda x: sum(c[i] * x[i] for i in range(4)) - d  # noqa: E731
+            height = lambda x: sum(c[i] * x[i] for i in range(len(x))) - d  # noqa: E731
             sthetas = jnp.minimum(thetas, lax.stop_gradient(theta_end))
             h = height(lax.stop_gradient(jax.vmap(interp.evaluate)(sthetas)))
             # the step starts at its given state and ends at the one the next step
@@ -461,7 +461,8 @@ def _lane_step(
 def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
     dtype = x0.dtype
     order = alg.solver.order(None)
-    x = tuple(x0[i] for i in range(4))
+    nx = x0.shape[-1]
+    x = tuple(x0[i] for i in range(nx))
     mode = jnp.where(mode0 == 2, start_mode(system, x), mode0).astype(jnp.int32)
     f = lambda x: system.field(x, mode.astype(dtype))  # noqa: E731
     dt = jnp.where(dt0 > 0, dt0, _initial_dt(x, f, order, opts.rtol, opts.atol))
@@ -484,13 +485,13 @@ def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
         num_rejected=zero,
         num_events=zero,
         save_index=zero,
-        save_ys=jnp.full((s, 4), nan),
+        save_ys=jnp.full((s, nx), nan),
         event_times=jnp.full((e,), nan),
-        event_states=jnp.full((e, 4), nan),
+        event_states=jnp.full((e, nx), nan),
         event_kinds=int_m1(e),
         event_modes=int_m1(e),
         section_count=zero,
-        section_points=jnp.full((n, 4), nan),
+        section_points=jnp.full((n, nx), nan),
         section_times=jnp.full((n,), nan),
         section_returns=jnp.full((n,), nan),
         section_last=nan,

@@ -85,7 +85,7 @@ def filippov_rule(mode, r, bound):
 def start_mode(system: AbstractFilippovSystem, x: tuple):
     r"""Mode at the start: $\operatorname{sign}(x_2)$ off $\Sigma$; on $\Sigma$ stick
     if $|R| < F_s$, else $\operatorname{sign}(-R)$."""
-    on = (x[0], jnp.zeros_like(x[1]), x[2], x[3])
+    on = (x[0], jnp.zeros_like(x[1]), *x[2:])
     r = system.switching_force(on)
     on_sigma = jnp.where(jnp.abs(r) < system.stick_bound, 0, jnp.where(r < 0, 1, -1))
     return jnp.where(x[1] == 0, on_sigma, jnp.sign(x[1])).astype(jnp.int32)

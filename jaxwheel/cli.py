@@ -237,9 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra_commands():
-    from . import _cli_hopf, _cli_lyapunov, _cli_periodic
+    from . import _cli_hopf, _cli_lyapunov, _cli_periodic, _cli_tuning
 
-    return [_cli_hopf.register, _cli_periodic.register, _cli_lyapunov.register]
+    return [
+        _cli_hopf.register,
+        _cli_periodic.register,
+        _cli_lyapunov.register,
+        _cli_tuning.register,
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

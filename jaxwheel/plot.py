@@ -182,3 +182,7 @@ def plot_phase_portrait(trajectory, *, fig: Figure | None = None, **kwargs) -> F
 
 from ._cli_periodic import plot_cycle_branch as plot_cycle_branch  # noqa: E402
 from ._plot_lyapunov import plot_lyapunov as plot_lyapunov  # noqa: E402
+from ._plot_tuning import (  # noqa: E402
+    plot_sensitivity as plot_sensitivity,
+    plot_tune_history as plot_tune_history,
+)

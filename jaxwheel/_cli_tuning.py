@@ -1,0 +1,184 @@
+"""The `jaxwheel sensitivity` and `jaxwheel tune` subcommands.
+
+[`register`][] adds both to an `argparse` subparsers object; each sets
+`func=handler`, where `handler(args) -> int` is the exit status.
+"""
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+
+_OBJECTIVES = ("hopf", "critical", "amplitude", "period", "stick_time", "rms")
+_MAXIMISED = ("hopf", "critical")  # the speeds: higher is safer
+
+
+def _fail(command: str, message: str) -> int:
+    print(f"jaxwheel {command}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _objective(args):
+    from ._objectives import objective_by_name
+
+    if args.objective in ("hopf", "critical"):
+        return objective_by_name(args.objective)
+    return objective_by_name(args.objective, speed=args.speed)
+
+
+def _params(args):
+    from .cli import make_params
+
+    speed = args.speed
+    args.speed = None  # the objective fixes the speed; params keep their own
+    try:
+        return make_params(args).replace(speed=speed)
+    finally:
+        args.speed = speed
+
+
+def _run_sensitivity(args) -> int:
+    from ._sensitivity import sensitivity
+
+    params = _params(args)
+    try:
+        s = sensitivity(_objective(args), params)
+    except (RuntimeError, ValueError) as e:
+        return _fail("sensitivity", str(e))
+    payload = s.as_dict()
+    if args.objective not in ("hopf", "critical"):
+        payload["speed"] = args.speed
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from .plot import plot_sensitivity
+
+        fig = plot_sensitivity(s)
+        fig.savefig(args.plot, dpi=120, bbox_inches="tight")
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        print(s.table())
+    return 0
+
+
+def _parse_bounds(items, free) -> dict:
+    bounds = {}
+    for item in items or []:
+        name, sep, rng = item.partition("=")
+        lo, sep2, hi = rng.partition(":")
+        if not sep or not sep2:
+            raise SystemExit(f"--bounds expects NAME=LO:HI, got {item!r}.")
+        try:
+            bounds[name.strip()] = (
+                float(lo) if lo.strip() else 0.0,
+                float(hi) if hi.strip() else math.inf,
+            )
+        except ValueError:
+            raise SystemExit(f"--bounds expects numbers in NAME=LO:HI, got {item!r}.")
+    for name in bounds:
+        if name not in free:
+            raise SystemExit(f"--bounds names {name!r}, which is not in --free {free}.")
+    return bounds
+
+
+def _run_tune(args) -> int:
+    from ._tune import tune
+
+    params = _params(args)
+    free = tuple(args.free)
+    bounds = _parse_bounds(args.bounds, free)
+    maximize = args.maximize
+    if maximize is None:
+        maximize = args.objective in _MAXIMISED
+    try:
+        res = tune(
+            _objective(args),
+            params,
+            free,
+            bounds=bounds,
+            maximize=maximize,
+            static_at_least_kinetic=args.static_at_least_kinetic,
+            max_steps=args.max_steps,
+            progress=not args.json,
+        )
+    except (RuntimeError, ValueError) as e:
+        return _fail("tune", str(e))
+    payload = {"objective": args.objective, **res.as_dict()}
+    if args.json:
+        print(json.dumps(payload))
+        return 0
+    what = "maximise" if maximize else "minimise"
+    print(f"tune: {what} {args.objective} over {', '.join(free)}")
+    print(f"  before  {float(res.initial_value):.8g}")
+    print(f"  after   {float(res.value):.8g}  ({int(res.num_steps)} BFGS steps)")
+    for name, value in zip(free, np.asarray(res.optimum)):
+        lo, hi = bounds.get(name, (0.0, math.inf))
+        print(f"  {name:<24} {value:.8g}   bounds [{lo:g}, {hi:g}]")
+    if not bool(res.differentiable):
+        print("  warning: the objective is not differentiable at the optimum")
+    return 0
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--objective",
+        choices=_OBJECTIVES,
+        default="hopf",
+        help="hopf: B(V) = 0 speed; critical: fold of the hunting cycle; amplitude, "
+        "period, stick_time: of the hunting cycle at --speed; rms: RMS lateral "
+        "acceleration over 5-10 s at --speed",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=50.0,
+        help="speed of the cycle and rms objectives [m/s]",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set any WheelsetParams field (repeatable), e.g. static_friction=1000",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def register(subparsers) -> None:
+    """Add the `sensitivity` and `tune` subcommands."""
+    sens = subparsers.add_parser(
+        "sensitivity",
+        help="gradient and elasticities of an objective in every parameter",
+        description="Differentiate the objective with respect to every "
+        "WheelsetParams field; print the gradient and the elasticities "
+        "dlnJ/dlnp.",
+    )
+    _common(sens)
+    sens.add_argument("--plot", default=None, metavar="FILE", help="bar plot file")
+    sens.set_defaults(func=_run_sensitivity)
+
+    tun = subparsers.add_parser(
+        "tune",
+        help="optimise an objective over chosen parameters within bounds",
+        description="BFGS on the objective in bounded coordinates; speeds (hopf, "
+        "critical) are maximised and the responses minimised unless --maximize "
+        "or --minimize says otherwise.",
+    )
+    _common(tun)
+    tun.add_argument("--free", nargs="+", required=True, metavar="NAME")
+    tun.add_argument(
+        "--bounds",
+        action="append",
+        metavar="NAME=LO:HI",
+        help="bounds of a free parameter (repeatable; HI may be empty for inf)",
+    )
+    group = tun.add_mutually_exclusive_group()
+    group.add_argument("--maximize", dest="maximize", action="store_true", default=None)
+    group.add_argument("--minimize", dest="maximize", action="store_false")
+    tun.add_argument("--static-at-least-kinetic", action="store_true")
+    tun.add_argument("--max-steps", type=int, default=30)
+    tun.set_defaults(func=_run_tune)

@@ -1,0 +1,351 @@
+r"""The hunting cycle at a given speed as a differentiable function of the parameters.
+
+The cycle is a fixed point $z^*(p)$ of the $k$-th return map, $F(z, p) = P^k(z; p) - z
+= 0$, found by Newton's method with the Jacobian $D_zP^k$ from forward mode through
+the event-driven flow. Its derivatives follow from the implicit function theorem,
+
+$$\frac{\partial z^*}{\partial p} = -(D_zP^k - I)^{-1}\,\partial_p P^k,$$
+
+and a quantity $q(z, p)$ measured along one period (the period $T$, the amplitude,
+the stick time) has $\mathrm{d}q/\mathrm{d}p = q_z\,\partial z^*/\partial p + q_p$.
+Both are evaluated at the converged point from one forward pass carrying three state
+and fourteen parameter tangents, then contracted with the parameter tangent, which is
+linear: so `jax.jvp`, `jax.jacfwd` and `jax.grad` all work, under `jit` and `vmap`.
+
+The derivative exists while $D_zP^k - I$ is invertible (no fold of cycles: its
+smallest singular value `condition` is reported) and the event sequence is
+structurally stable (no grazing, no crossing-sliding: the smallest relative margin
+$|sR - F_s|/F_s$ at the arrivals on $\Sigma$ is reported as `arrival_margin`). Where
+either vanishes `differentiable` is False and the derivative is not meaningful.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+from jaxtyping import Complex
+
+from ._autodiff import leaf_basis, tangent_vector, value_and_columns
+from ._coefficients import Coefficients
+from ._custom_types import Array, ArrayLike, Bool, Float, Int
+from ._integrate import _Options, run_lanes
+from ._params import check_params, WheelsetParams
+from ._periodic import Shooting
+from ._poincare import _run_section, section_state
+from ._simulate import broadcast_inputs
+from ._system import start_mode, WheelsetSystem
+
+
+_Z = jnp.array([0, 2, 3])
+_MARGIN = 1e-6  # relative arrival margin below which the event sequence may change
+_CONDITION = 1e-6  # smallest singular value of DP - I below which we call it a fold
+
+
+class HuntingCycle(eqx.Module):
+    r"""Result of [`jaxwheel.hunting_cycle`][] (leading `*batch` axes under `vmap`).
+
+    **Fields:**
+
+    - `point`: the first section point $z^* = (y, \psi, \dot\psi)$ of the cycle on
+        $\{\dot y = 0, y \ge 0\}$ reached from $\dot y > 0$.
+    - `amplitude`: the largest lateral displacement $y$ over the $k$ section points
+        [m] (for $k = 1$, $y$ at the section: the cycle's peak).
+    - `period`: $T$ [s]; `stick_time`: total stick time per period [s];
+        `num_stick`: stick segments per period.
+    - `map_jacobian`, `map_multipliers`: $D_zP^k$ and its eigenvalues.
+    - `condition`: smallest singular value of $D_zP^k - I$ (0 at a fold).
+    - `arrival_margin`: $\min |sR - F_s|/F_s$ over the arrivals on $\Sigma$
+        (0 at a crossing-sliding bifurcation).
+    - `residual`: $\max_i |F_i|$; `iterations`: Newton steps taken.
+    - `converged`: Newton converged; `differentiable`: converged, `condition` and
+        `arrival_margin` above 1e-6, so that the derivatives are meaningful.
+
+    `amplitude`, `period` and `stick_time` (and `point`) carry derivatives in the
+    parameters (module docstring); the other fields do not.
+    """
+
+    point: Float[Array, "*batch 3"]
+    amplitude: Float[Array, "*batch"]
+    period: Float[Array, "*batch"]
+    stick_time: Float[Array, "*batch"]
+    num_stick: Int[Array, "*batch"]
+    map_jacobian: Float[Array, "*batch 3 3"]
+    map_multipliers: Complex[Array, "*batch 3"]
+    condition: Float[Array, "*batch"]
+    arrival_margin: Float[Array, "*batch"]
+    residual: Float[Array, "*batch"]
+    iterations: Int[Array, "*batch"]
+    converged: Bool[Array, "*batch"]
+    differentiable: Bool[Array, "*batch"]
+
+
+def _run(z, params, k, sh: Shooting):
+    """One integration over k returns from the section point z: the lane."""
+    x0 = section_state(z)
+    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None])
+    opts = _Options(
+        rtol=float(sh.rtol),
+        atol=float(sh.atol),
+        max_steps=int(sh.max_steps),
+        max_events=int(sh.max_events),
+        num_saves=0,
+        record_events=True,
+        num_sections=int(k),
+        section="paper",
+    )
+    one = lambda v, dtype=z.dtype: jnp.full((1,), v, dtype)  # noqa: E731
+    lanes = run_lanes(
+        system,
+        flat_x0,
+        one(0.0),
+        one(k * sh.t_max),
+        jnp.full((1,), 2, jnp.int32),
+        one(0.0),
+        one(0.0),
+        jnp.full((1,), k, jnp.int32),
+        jnp.zeros((0,), z.dtype),
+        None,
+        sh.solver,
+        opts,
+        per_lane,
+    )
+    return jtu.tree_map(lambda a: a[0], lanes)
+
+
+def _measure(z, params, k, sh: Shooting):
+    r"""Differentiable quantities of one period from z: `(F, T, amplitude, stick)`,
+    and undifferentiated diagnostics `(ok, num_stick, margin)`."""
+    lane = _run(z, params, k, sh)
+    ok = (lane.result == 0) & (lane.section_count >= k)
+    points = jnp.where(ok, lane.section_points, 0.0)
+    period = jnp.where(ok, lane.section_times[k - 1], 1.0)
+    residual = points[k - 1][_Z] - z
+    amplitude = jnp.max(points[:, 0])
+
+    system = WheelsetSystem(Coefficients.of(params))
+    x0 = section_state(z)
+    mode0 = start_mode(system, tuple(x0[i] for i in range(4)))
+    times, modes = lane.event_times, lane.event_modes
+    e = times.shape[0]
+    valid = (jnp.arange(e) < lane.num_events) & (times <= period * (1 + 1e-12))
+    times = jnp.where(valid, times, 0.0)
+    # a stick entered at T lasts as long as the one the period started in
+    first_end = jnp.where(mode0 == 0, times[0], 0.0)
+    nxt_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
+    nxt = jnp.concatenate([times[1:], jnp.zeros((1,), times.dtype)])
+    duration = jnp.where(nxt_valid, nxt - times, first_end)
+    entry = valid & (modes == 0)
+    stick = jnp.sum(jnp.where(entry, duration, 0.0))
+
+    previous = jnp.concatenate([mode0[None], modes[:-1]])
+    arrival = valid & (previous != 0)
+    states = jnp.where(valid[:, None], lane.event_states, 0.0)
+    force = jax.vmap(lambda x: system.switching_force(tuple(x[i] for i in range(4))))(
+        states
+    )
+    fs = system.stick_bound
+    margin = jnp.abs(previous * force - fs) / fs
+    margin = jnp.min(jnp.where(arrival, margin, jnp.inf))
+    diagnostics = (ok, jnp.sum(entry).astype(jnp.int32), lax_stop(margin))
+    return (residual, period, amplitude, stick), diagnostics
+
+
+def lax_stop(x):
+    return jax.lax.stop_gradient(x)
+
+
+def _newton(z0, params, k, sh: Shooting):
+    """Newton on P^k(z) - z; returns the final point, residual, D_zP^k - I, the
+    measures there, the iteration count and convergence."""
+    basis = jnp.eye(3, dtype=z0.dtype)
+
+    def evaluate(z):
+        def f(zz):
+            out, diag = _measure(zz, params, k, sh)
+            return out[0], (out[1:], diag)
+
+        def jvp(d):
+            return jax.jvp(f, (z,), (d,), has_aux=True)
+
+        res, cols, aux = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
+        return res, cols.T, aux  # d(P(z) - z)/dz = DP - I
+
+    def weighted(z, res):
+        return jnp.max(jnp.abs(res) / (sh.newton_atol + sh.newton_rtol * jnp.abs(z)))
+
+    def finished(z, res, aux):
+        return (~aux[1][0]) | (weighted(z, res) <= 1)
+
+    def cond(carry):
+        return (~carry[-1]) & (carry[3] < sh.max_iterations)
+
+    def body(carry):
+        z, res, a, it, _, _ = carry
+        dz = jnp.linalg.solve(a, -res)
+        dz = jnp.where(jnp.isfinite(dz), dz, 0.0)
+        floor = 1e-2 * jnp.max(jnp.abs(z)) + 1e-12
+        bound = sh.max_step * jnp.maximum(jnp.abs(z), floor)
+        scale = jnp.minimum(1.0, jnp.min(bound / jnp.maximum(jnp.abs(dz), 1e-300)))
+        z_new = z + scale * dz
+        res_new, a_new, aux_new = evaluate(z_new)
+        return z_new, res_new, a_new, it + 1, aux_new, finished(z_new, res_new, aux_new)
+
+    res0, a0, aux0 = evaluate(z0)
+    init = (z0, res0, a0, jnp.asarray(0, jnp.int32), aux0, finished(z0, res0, aux0))
+    z, res, a, it, aux, _ = jax.lax.while_loop(cond, body, init)
+    converged = aux[1][0] & (weighted(z, res) <= 1)
+    return z, res, a, aux, it, converged
+
+
+def _solve(params, guess, k, sh):
+    z, res, a, aux, it, converged = _newton(guess, params, k, sh)
+    (period, amplitude, stick), (_, num_stick, margin) = aux
+    info = (
+        jnp.max(jnp.abs(res)),
+        a,
+        it.astype(z.dtype),
+        converged.astype(z.dtype),
+        num_stick.astype(z.dtype),
+        margin,
+    )
+    return (z, period, amplitude, stick), info
+
+
+def _cycle(params, guess, k, sh):
+    r"""Newton's solution and its measures, with the implicit derivatives in
+    `params` (module docstring); `guess` is not differentiated."""
+
+    @jax.custom_jvp
+    def cycle(p, guess):
+        return _solve(p, guess, k, sh)
+
+    @cycle.defjvp
+    def _jvp(primals, tangents):
+        (p, guess), (dp, _) = primals, tangents
+        values, info = _solve(p, guess, k, sh)
+        z = values[0]
+        directions = (
+            jnp.concatenate([jnp.eye(3, dtype=z.dtype), jnp.zeros((14, 3), z.dtype)]),
+            jtu.tree_map(
+                lambda b: jnp.concatenate([jnp.zeros((3,), b.dtype), b]),
+                leaf_basis(p),
+            ),
+        )
+
+        def g(zp):
+            return _measure(zp[0], zp[1], k, sh)[0]
+
+        _, cols = value_and_columns(g, (z, p), directions)
+        cols_z = [c[..., :3] for c in cols]
+        cols_p = [c[..., 3:] for c in cols]
+        v = tangent_vector(dp).astype(z.dtype)
+        dz = -jnp.linalg.solve(cols_z[0], cols_p[0] @ v)
+        dq = tuple(cz @ dz + cp @ v for cz, cp in zip(cols_z[1:], cols_p[1:]))
+        zeros = jtu.tree_map(jnp.zeros_like, info)
+        return (values, info), ((dz,) + dq, zeros)
+
+    return cycle(params, guess)
+
+
+def _float_params(params):
+    return jtu.tree_map(lambda leaf: jnp.asarray(leaf, dtype=float), params)
+
+
+@eqx.filter_jit
+def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
+    if guess is None:
+        _, lanes = _run_section(
+            lax_stop(params),
+            x0,
+            transient=transient,
+            n_points=k,
+            t_max=transient + 50.0 + 2.0 * k,
+            rtol=1e-8,
+            atol=1e-8,
+            solver=sh.solver,
+            section=None,
+            max_steps=sh.max_steps,
+            max_events=sh.max_steps,
+            t0=0.0,
+        )
+        x = lanes.section_points[0, 0]
+        guess = jnp.where(jnp.isfinite(x), x, 0.0)[_Z]
+    (z, period, amplitude, stick), info = _cycle(params, lax_stop(guess), k, sh)
+    residual, a, it, converged, num_stick, margin = map(lax_stop, info)
+    mult = jnp.linalg.eigvals(a + jnp.eye(3))
+    mult = mult[jnp.argsort(-jnp.abs(mult))]
+    condition = jnp.linalg.svd(a, compute_uv=False)[-1]
+    converged = converged > 0
+    return HuntingCycle(
+        point=z,
+        amplitude=amplitude,
+        period=period,
+        stick_time=stick,
+        num_stick=num_stick.astype(jnp.int32),
+        map_jacobian=a + jnp.eye(3),
+        map_multipliers=mult,
+        condition=condition,
+        arrival_margin=margin,
+        residual=residual,
+        iterations=it.astype(jnp.int32),
+        converged=converged,
+        differentiable=converged & (condition > _CONDITION) & (margin > _MARGIN),
+    )
+
+
+def hunting_cycle(
+    params: WheelsetParams,
+    *,
+    guess: Float[ArrayLike, " 3"] | None = None,
+    x0: Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
+    transient: float = 20.0,
+    k: int = 1,
+    shooting: Shooting = Shooting(),
+) -> HuntingCycle:
+    r"""The period-$k$ cycle at `params` (speed included) and its differentiable
+    measures (module docstring).
+
+    Newton's method on $P^k(z) - z = 0$ starts from `guess` (section coordinates
+    $(y, \psi, \dot\psi)$) or, without one, from the $k$-th section point reached
+    by simulating from `x0` for `transient` seconds. Everything runs in JAX:
+    `jax.jit`, `jax.vmap` over stacked parameters, `jax.grad` and `jax.jacfwd` of
+    `amplitude`, `period`, `stick_time` and `point` in the parameters (the guess and
+    `x0` are not differentiated).
+
+    **Arguments:**
+
+    - `params`: the wheelset parameters.
+    - `guess`, `x0`, `transient`: where Newton starts.
+    - `k`: returns per period.
+    - `shooting`: integrator tolerances (1e-10 by default: the Jacobian, and so the
+        derivatives, are accurate to about 1e-6 relative) and Newton options.
+
+    **Returns:** a [`jaxwheel.HuntingCycle`][]; check `converged` and
+    `differentiable`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=50.0)
+    cycle = jw.hunting_cycle(p)
+    cycle.amplitude, cycle.period  # ~5.1 mm, ~0.232 s
+    jax.grad(lambda fs: jw.hunting_cycle(p.replace(static_friction=fs)).amplitude)(
+        1200.0
+    )
+    ```
+    """
+    if int(k) < 1:
+        raise ValueError(f"k must be a positive integer, got {k}.")
+    if not np.isfinite(transient) or transient < 0:
+        raise ValueError(f"transient must be finite and >= 0, got {transient}.")
+    params = check_params(_float_params(params))
+    if guess is not None:
+        guess = jnp.asarray(guess, dtype=float)
+        if guess.shape[-1:] != (3,):
+            raise ValueError(
+                f"guess must be section coordinates (y, psi, psidot), got shape "
+                f"{guess.shape}."
+            )
+    x0 = jnp.asarray(x0, dtype=float)
+    return _hunting_cycle(params, guess, x0, float(transient), int(k), shooting)

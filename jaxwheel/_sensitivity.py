@@ -1,0 +1,147 @@
+r"""Sensitivity of an objective to every physical parameter.
+
+For an objective $J(p)$ the gradient $\partial J/\partial p_i$ and the elasticities
+
+$$\varepsilon_i = \frac{\partial \ln J}{\partial \ln p_i}
+              = \frac{p_i}{J}\frac{\partial J}{\partial p_i}$$
+
+(the relative change of $J$ per relative change of $p_i$, comparable across
+parameters of different units), from one gradient evaluation.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+
+from ._custom_types import Array, Bool, Float
+from ._objectives import AbstractObjective
+from ._params import check_params, field_names, WheelsetParams
+
+
+class Sensitivity(eqx.Module):
+    r"""Result of [`jaxwheel.sensitivity`][] (leading `*batch` axes for a batch of
+    parameter sets).
+
+    **Fields:**
+
+    - `objective`, `unit`: the objective's name and unit.
+    - `fields`: the `WheelsetParams` field names, in the order of the arrays.
+    - `value`: $J$; `parameters`: $p_i$.
+    - `gradient`: $\partial J/\partial p_i$; `elasticity`: $\varepsilon_i$ (module
+        docstring; 0 where $J = 0$).
+    - `differentiable`: whether the derivative exists at $p$ (False at a
+        bifurcation or a failed solve: the numbers are then not meaningful).
+    """
+
+    objective: str = eqx.field(static=True)
+    unit: str = eqx.field(static=True)
+    fields: tuple[str, ...] = eqx.field(static=True)
+    value: Float[Array, "*batch"]
+    parameters: Float[Array, "*batch n"]
+    gradient: Float[Array, "*batch n"]
+    elasticity: Float[Array, "*batch n"]
+    differentiable: Bool[Array, "*batch"]
+
+    def as_dict(self) -> dict:
+        """A JSON-ready dictionary (one parameter set)."""
+        grad = np.asarray(self.gradient)
+        ela = np.asarray(self.elasticity)
+        return {
+            "objective": self.objective,
+            "value": float(self.value),
+            "unit": self.unit,
+            "differentiable": bool(self.differentiable),
+            "gradient": {n: float(g) for n, g in zip(self.fields, grad)},
+            "elasticity": {n: float(e) for n, e in zip(self.fields, ela)},
+        }
+
+    def table(self) -> str:
+        """A text table sorted by |elasticity| (one parameter set)."""
+        order = np.argsort(-np.abs(np.asarray(self.elasticity)), kind="stable")
+        lines = [
+            f"{self.objective} = {float(self.value):.8g} {self.unit}"
+            + ("" if bool(self.differentiable) else "  (NOT differentiable here)"),
+            f"{'parameter':<26}{'value':>14}{'dJ/dp':>16}{'dlnJ/dlnp':>14}",
+        ]
+        for i in order:
+            lines.append(
+                f"{self.fields[i]:<26}{float(self.parameters[i]):>14.6g}"
+                f"{float(self.gradient[i]):>16.6g}{float(self.elasticity[i]):>14.6g}"
+            )
+        return "\n".join(lines)
+
+
+def _value_and_grad(objective: AbstractObjective):
+    return jax.value_and_grad(objective.evaluate, has_aux=True)
+
+
+@eqx.filter_jit
+def _jitted(objective, params):
+    return _value_and_grad(objective)(params)
+
+
+def _one(objective, params):
+    if objective.jittable:
+        return _jitted(objective, params)
+    return _value_and_grad(objective)(params)
+
+
+def sensitivity(
+    objective: AbstractObjective, params: WheelsetParams = WheelsetParams()
+) -> Sensitivity:
+    r"""Gradient and elasticities (module docstring) of `objective` at `params`,
+    for every field of [`jaxwheel.WheelsetParams`][].
+
+    A batch of parameter sets ([`jaxwheel.stack_params`][]) is evaluated with
+    `jax.vmap` for `jit`-able objectives, one set at a time otherwise.
+
+    **Returns:** a [`jaxwheel.Sensitivity`][]; `.table()` prints it,
+    [`jaxwheel.plot.plot_sensitivity`][] draws it, `.as_dict()` serialises it.
+
+    **Example:**
+
+    ```python
+    s = jw.sensitivity(jw.HopfSpeed(), jw.WheelsetParams())
+    print(s.table())  # conicity has the largest elasticity of V_H
+    ```
+    """
+    params = check_params(jtu.tree_map(lambda a: jnp.asarray(a, float), params))
+    batch = params.batch_shape
+    if batch == ():
+        (value, ok), grad = _one(objective, params)
+    elif objective.jittable:
+        flat = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch).reshape(-1), params)
+        (value, ok), grad = eqx.filter_jit(jax.vmap(_value_and_grad(objective)))(flat)
+        shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
+        value, ok, grad = shape(value), shape(ok), jtu.tree_map(shape, grad)
+    else:
+        n = int(np.prod(batch))
+        flat = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch).reshape(n), params)
+        outs = [
+            _one(objective, jtu.tree_map(lambda a, i=i: a[i], flat)) for i in range(n)
+        ]
+        value = jnp.stack([o[0][0] for o in outs]).reshape(batch)
+        ok = jnp.stack([o[0][1] for o in outs]).reshape(batch)
+        grad = jtu.tree_map(
+            lambda *a: jnp.stack(a).reshape(batch), *[o[1] for o in outs]
+        )
+        params = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch), params)
+    names = field_names()
+    p = jnp.stack(
+        [jnp.broadcast_to(getattr(params, n), jnp.shape(value)) for n in names], -1
+    )
+    g = jnp.stack([getattr(grad, n) for n in names], -1)
+    safe = jnp.where(value != 0, value, 1.0)[..., None]
+    elasticity = jnp.where(value[..., None] != 0, g * p / safe, 0.0)
+    return Sensitivity(
+        objective=objective.name,
+        unit=objective.unit,
+        fields=names,
+        value=value,
+        parameters=p,
+        gradient=g,
+        elasticity=elasticity,
+        differentiable=ok,
+    )

@@ -1,0 +1,315 @@
+"""Differentiable objectives, sensitivities and tuning (issue 7).
+
+Independent references: MODEL.md's V = 50 cycle; the scipy DOP853 section sequence
+of `tests/data` at V = 44.48 (a cycle that sticks); central finite differences of
+the converged objectives (computed at 1e-10/1e-9 tolerances, so that a difference
+over a relative step of ~1e-3 is accurate to ~1e-6 and the tolerance rel 1e-4 has
+two orders of margin); the host-side periodic-orbit analysis for the stick time; a
+symmetry of the linearised model (V_H depends on conicity and rolling radius only
+through their ratio); a quadratic with a closed-form optimum for the optimiser.
+"""
+
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxwheel as jw
+from jaxwheel.cli import main
+
+
+DATA = pathlib.Path(__file__).parent / "data"
+P50 = jw.WheelsetParams(speed=50.0)
+GUESS50 = jnp.array([0.0223797, 0.00264452, -0.461615])  # MODEL.md
+STEPS = {"static_friction": 10.0, "spring_stiffness": 1e3, "conicity": 1e-4}
+# The static friction moves the 50 m/s cycle by only ~1e-8 m per 10 N (elasticity
+# 6e-5): its finite difference needs the flow at 1e-12 and Newton converged below
+# that, or integration noise (~1e-12 m at 1e-10) is 1e-4 of the difference.
+TIGHT = jw.Shooting(rtol=1e-12, atol=1e-12, newton_rtol=1e-13, newton_atol=1e-16)
+
+
+def _central(fn, params, name, h):
+    v = float(getattr(params, name))
+    up = np.asarray(fn(params.replace(**{name: v + h})))
+    down = np.asarray(fn(params.replace(**{name: v - h})))
+    return (up - down) / (2 * h)
+
+
+def _cycle_measures(p, guess=GUESS50):
+    c = jw.hunting_cycle(p, guess=guess, shooting=TIGHT)
+    return jnp.stack([c.amplitude, c.period, c.stick_time])
+
+
+def test_hunting_cycle_matches_model_reference():
+    # MODEL.md: section point 1e-6 abs, period 1e-5; from a simulated start
+    c = jw.hunting_cycle(P50)
+    assert bool(c.converged) and bool(c.differentiable)
+    ref = np.array([0.0223797, 0.00264452, -0.461615])
+    np.testing.assert_allclose(np.asarray(c.point), ref, atol=1e-6)
+    assert abs(float(c.period) - 0.194144) < 1e-5
+    assert float(c.amplitude) == pytest.approx(float(c.point[0]))
+    # no stick at 50 m/s (MODEL.md: stick only near the fold), a stable cycle
+    assert float(c.stick_time) == 0.0 and int(c.num_stick) == 0
+    assert np.all(np.abs(np.asarray(c.map_multipliers)) < 1)
+
+
+def test_cycle_jacobian_against_finite_differences():
+    jac = jax.jacfwd(_cycle_measures)(P50)
+    for name, h in STEPS.items():
+        d = np.asarray(getattr(jac, name))
+        fd = _central(_cycle_measures, P50, name, h)
+        # amplitude and period (stick time is 0 with zero derivative here)
+        np.testing.assert_allclose(d[:2], fd[:2], rtol=1e-4, err_msg=name)
+        assert d[2] == 0.0 and fd[2] == 0.0
+
+
+def test_cycle_grad_equals_jacfwd():
+    # reverse mode goes through the transposed implicit-function rule
+    grad = jax.grad(
+        lambda p: jw.hunting_cycle(p, guess=GUESS50, shooting=TIGHT).period
+    )(P50)
+    jac = jax.jacfwd(_cycle_measures)(P50)
+    for name in STEPS:
+        assert float(getattr(grad, name)) == pytest.approx(
+            float(getattr(jac, name)[1]), rel=1e-10
+        )
+
+
+def test_stick_time_and_its_derivative_on_a_sticking_cycle():
+    p = jw.WheelsetParams(speed=44.48)
+    guess = np.load(DATA / "ref_sections_V44.48.npy")[-1][[0, 2, 3]]
+    c = jw.hunting_cycle(p, guess=guess)
+    assert bool(c.converged) and bool(c.differentiable)
+    # two stick segments of ~0.44 ms (scipy reference loop), counted by the host
+    # analysis of the same orbit independently of the JAX accounting
+    orbit = jw.periodic_orbit(p, guess)
+    assert int(c.num_stick) == int(orbit.num_stick) == 2
+    assert float(c.stick_time) == pytest.approx(float(orbit.stick_time), rel=1e-6)
+    assert 0.7e-3 < float(c.stick_time) < 1.0e-3
+
+    def stick(q):
+        return jw.hunting_cycle(q, guess=guess, shooting=TIGHT).stick_time
+
+    d = float(jax.grad(stick)(p).static_friction)
+    fd = float(_central(stick, p, "static_friction", 1.0))
+    assert d == pytest.approx(fd, rel=1e-4)
+
+
+def test_failed_cycle_says_so_without_nan():
+    # at 40 m/s the motion decays to the stuck state: there is no hunting cycle
+    p = jw.WheelsetParams(speed=40.0)
+    c = jw.hunting_cycle(p, guess=GUESS50)
+    assert not bool(c.converged) and not bool(c.differentiable)
+    g = jax.grad(lambda q: jw.hunting_cycle(q, guess=GUESS50).amplitude)(p)
+    assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
+
+
+RMS_WINDOW = (1.0, 3.0)  # one window: it is static, so every test shares a compile
+
+
+@pytest.mark.parametrize("speed", [50.0, 40.0])
+def test_rms_response_gradient_against_finite_differences(speed):
+    window = RMS_WINDOW
+    p = jw.WheelsetParams(speed=speed)
+
+    # 1e-11: static friction changes the RMS by only ~1e-5 relative per 10 N; at
+    # 1e-9 integration noise is 5e-4 of that difference (measured), at 1e-11 1e-5
+    def rms(q):
+        return jw.rms_response(q, window=window, rtol=1e-11, atol=1e-11).rms
+
+    r = jw.rms_response(p, window=window, rtol=1e-11, atol=1e-11)
+    assert bool(r.differentiable) and int(r.num_events) > 0
+    grad = jax.grad(rms)(p)
+    for name, h in STEPS.items():
+        fd = float(_central(rms, p, name, h))
+        assert float(getattr(grad, name)) == pytest.approx(fd, rel=1e-4), name
+
+
+def test_rms_integral_against_sampled_trajectory():
+    # the integrated Q' = y^2 against a trapezoid of a dense simulate() sampling
+    p = jw.WheelsetParams(speed=50.0)
+    r = jw.rms_response(p, window=(1.0, 3.0), quantity="lateral_displacement")
+    ts = jnp.linspace(1.0, 3.0, 20001)
+    traj = jw.simulate(
+        p,
+        jnp.array([0.01, 0, 0, 0]),
+        3.0,
+        ts=ts,
+        rtol=1e-10,
+        atol=1e-10,
+        max_events=1000,
+    )
+    y = np.asarray(traj.ys[:, 0])
+    ms = np.trapezoid(y * y, np.asarray(ts)) / 2.0
+    # trapezoid error (h = 1e-4 s, period 0.19 s): ~1e-7 relative
+    assert float(r.mean_square) == pytest.approx(ms, rel=1e-6)
+
+
+def test_gradients_finite_at_zero_creepage_and_in_stick():
+    # x0 = 0: every creepage is zero at the start (the guarded singularity); the
+    # motion sticks at once at V = 40. Finite gradients over a small grid.
+    for speed in (30.0, 40.0):
+        for fs in (800.0, 1200.0):
+            p = jw.WheelsetParams(speed=speed, static_friction=fs)
+            g = jax.grad(
+                lambda q: (
+                    jw.rms_response(
+                        q, (0.0, 0.0, 0.0, 0.0), window=(0.0, 1.0), quantity="yaw"
+                    ).rms
+                )
+            )(p)
+            leaves = np.array([float(x) for x in jax.tree_util.tree_leaves(g)])
+            assert np.all(np.isfinite(leaves))
+
+
+def test_vmapped_gradient_equals_loop():
+    objective = jw.HopfSpeed()
+    conicities = [0.1, 0.15, 0.2]
+    stacked = jw.stack_params([jw.WheelsetParams(conicity=c) for c in conicities])
+    batched = jax.vmap(jax.grad(objective))(stacked)
+    for i, c in enumerate(conicities):
+        single = jax.grad(objective)(jw.WheelsetParams(conicity=c))
+        for name in ("static_friction", "spring_stiffness", "conicity"):
+            assert float(getattr(batched, name)[i]) == pytest.approx(
+                float(getattr(single, name)), rel=1e-12
+            )
+    s = jw.sensitivity(objective, stacked)
+    assert s.gradient.shape == (3, 14)
+
+
+def test_hopf_sensitivity_against_finite_differences_and_symmetry():
+    p = jw.WheelsetParams()
+    s = jw.sensitivity(jw.HopfSpeed(), p)
+    assert bool(s.differentiable)
+    assert float(s.value) == pytest.approx(44.37880, abs=1e-4)  # MODEL.md
+    grads = dict(zip(s.fields, np.asarray(s.gradient)))
+    ela = dict(zip(s.fields, np.asarray(s.elasticity)))
+
+    def hopf(q):
+        return jw.boundary_hopf(q, search=(1.0, 1000.0)).parameter
+
+    for name, h in STEPS.items():
+        assert grads[name] == pytest.approx(float(_central(hopf, p, name, h)), rel=1e-4)
+    # the linear model sees conicity and rolling radius only as lambda / r0
+    assert ela["conicity"] == pytest.approx(-ela["rolling_radius"], rel=1e-8)
+    assert ela["speed"] == 0.0  # V_H does not depend on the speed it replaces
+    assert "conicity" in s.table()
+
+
+class _Quadratic(jw.AbstractObjective):
+    name = "quadratic"
+    unit = "-"
+
+    def evaluate(self, p):
+        j = ((p.spring_stiffness - 8e5) / 1e5) ** 2
+        j = j + ((p.static_friction - 1500.0) / 1e3) ** 2 + 1.0
+        return j, jnp.asarray(True)
+
+
+def test_tune_finds_closed_form_optimum_from_several_starts():
+    bounds = {"spring_stiffness": (5e5, 1.5e6), "static_friction": (1000.0, 3000.0)}
+    res = jw.tune(
+        _Quadratic(),
+        jw.WheelsetParams(),
+        ["spring_stiffness", "static_friction"],
+        bounds=bounds,
+        starts=[[1.4e6, 2500.0], [5.2e5, 1100.0]],
+        progress=False,
+    )
+    # optimum (8e5, 1500), value 1; BFGS tolerance 1e-8
+    np.testing.assert_allclose(
+        np.asarray(res.start_optima), [[8e5, 1500.0]] * 3, rtol=1e-6
+    )
+    assert float(res.value) == pytest.approx(1.0, abs=1e-10)
+    pts = np.asarray(res.history_points)
+    assert np.all((pts[..., 0] > 5e5) & (pts[..., 0] < 1.5e6))
+    assert np.all((pts[..., 1] > 1000) & (pts[..., 1] < 3000))
+
+
+def test_tune_raises_hopf_speed_within_bounds():
+    # dV_H/dF_s > 0 (test above): the optimum is the upper bound, 2000 N, where
+    # V_H is the value boundary_hopf gives directly
+    res = jw.tune(
+        jw.HopfSpeed(),
+        jw.WheelsetParams(),
+        ["static_friction"],
+        bounds={"static_friction": (1000.0, 2000.0)},
+        maximize=True,
+        max_steps=20,
+        progress=False,
+    )
+    assert float(res.value) > float(res.initial_value) + 0.1
+    assert 1990.0 < float(res.optimum[0]) <= 2000.0
+    direct = jw.boundary_hopf(res.params, search=(1.0, 1000.0)).parameter
+    assert float(res.value) == pytest.approx(float(direct), rel=1e-12)
+    upper = jw.boundary_hopf(
+        jw.WheelsetParams(static_friction=2000.0), search=(1.0, 1000.0)
+    ).parameter
+    assert float(res.value) == pytest.approx(float(upper), abs=1e-3)
+
+
+def test_tune_rejects_bad_input():
+    p = jw.WheelsetParams()
+    with pytest.raises(ValueError, match="unknown parameter 'stiffness'"):
+        jw.tune(jw.HopfSpeed(), p, ["stiffness"])
+    with pytest.raises(ValueError, match="strictly inside"):
+        jw.tune(
+            jw.HopfSpeed(),
+            p,
+            ["static_friction"],
+            bounds={"static_friction": (1500.0, 2000.0)},
+        )
+    with pytest.raises(ValueError, match="low < high"):
+        jw.tune(
+            jw.HopfSpeed(),
+            p,
+            ["static_friction"],
+            bounds={"static_friction": (2000.0, 1000.0)},
+        )
+    with pytest.raises(ValueError, match="quantity"):
+        jw.rms_response(p, quantity="jerk")
+    with pytest.raises(ValueError, match="window"):
+        jw.rms_response(p, window=(2.0, 1.0))
+
+
+def test_static_at_least_kinetic():
+    res = jw.tune(
+        _Quadratic(),
+        jw.WheelsetParams(kinetic_friction=1800.0, static_friction=1900.0),
+        ["static_friction"],
+        bounds={"static_friction": (1000.0, 3000.0)},
+        static_at_least_kinetic=True,
+        progress=False,
+    )
+    # unconstrained optimum 1500 < F_k = 1800: the constraint holds it at F_k
+    assert float(res.params.static_friction) >= 1800.0
+
+
+def test_cli_sensitivity_and_tune_json(capsys, tmp_path):
+    assert main(["sensitivity", "--json", "--plot", str(tmp_path / "s.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["objective"] == "hopf"
+    assert set(out["gradient"]) == set(jw.field_names())
+    assert set(out["elasticity"]) == set(jw.field_names())
+    assert out["value"] == pytest.approx(44.37880, abs=1e-4)
+    assert (tmp_path / "s.png").stat().st_size > 0
+    argv = [
+        "tune",
+        "--objective",
+        "hopf",
+        "--free",
+        "static_friction",
+        "--bounds",
+        "static_friction=1000:2000",
+        "--max-steps",
+        "5",
+        "--json",
+    ]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["value"] > out["initial_value"]
+    assert 1000 < out["optimum"]["static_friction"] < 2000
+    assert len(out["history"][0]) >= 2
