@@ -79,9 +79,8 @@ class Section(eqx.Module):
         section $\{\dot y = 0, y \ge 0\}$ reached from $\dot y > 0$ these are the
         arrival points on $\Sigma$ (whether the motion then crosses or sticks).
     - `times`: the absolute time of each point.
-    - `return_times`: the time from each point to the next; `return_times[..., 0]` is
-        the time from the end of the transient to the first point... no: it is the
-        time from the previous section point, NaN for the first one if none preceded.
+    - `return_times`: the time from the previous section point to each point (NaN
+        for the first one if no section point preceded it).
     - `num_points`: how many slots are valid (the rest are NaN).
     - `x_final`, `t_final`, `mode_final`: where the run stopped (for continuing it).
     - `stats`, `result`: as in [`jaxwheel.Trajectory`][].
