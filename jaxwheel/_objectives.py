@@ -16,7 +16,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
-from ._critical import critical_speed
+from ._critical import critical_speed, CriticalSpeed
 from ._custom_types import Array, Bool, Float
 from ._hopf import boundary_hopf, HopfResult
 from ._hunting_cycle import hunting_cycle
@@ -62,8 +62,10 @@ class NonlinearCriticalSpeed(AbstractObjective):
     r"""The nonlinear critical speed $V^*$: the fold of the hunting-cycle branch
     ([`jaxwheel.critical_speed`][]), differentiable through the fold's defining
     system. Not `jit`-able; each evaluation continues the cycle branch (tens of
-    seconds); its gradient costs one more period per parameter."""
+    seconds cold, a few with `start`, a result for nearby parameters); its gradient
+    costs one more period per parameter."""
 
+    start: CriticalSpeed | None = None
     start_speed: float = 50.0
     x0: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
     transient: float = 20.0
@@ -74,6 +76,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
     def evaluate(self, params):
         cs = critical_speed(
             params,
+            start=self.start,
             start_speed=self.start_speed,
             x0=self.x0,
             transient=self.transient,

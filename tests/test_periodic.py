@@ -297,6 +297,17 @@ def test_critical_speed_and_its_gradient(critical):
     assert np.isfinite(grad) and grad != 0
     assert abs(grad - fd) < 1e-4 * abs(fd)
 
+    # the tuning objective (issue 7): jacfwd in K_s and conicity too
+    objective = jw.NonlinearCriticalSpeed(start=critical)
+    jac = jax.jacfwd(objective)(P)
+    for name, h in (("spring_stiffness", 1e3), ("conicity", 1e-4)):
+        v = float(getattr(P, name))
+        fd = (
+            float(objective(P.replace(**{name: v + h})))
+            - float(objective(P.replace(**{name: v - h})))
+        ) / (2 * h)
+        assert float(getattr(jac, name)) == pytest.approx(fd, rel=1e-4), name
+
 
 def test_cli_critical_speed(capsys, critical):
     import argparse

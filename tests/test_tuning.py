@@ -93,9 +93,29 @@ def test_stick_time_and_its_derivative_on_a_sticking_cycle():
     def stick(q):
         return jw.hunting_cycle(q, guess=guess, shooting=TIGHT).stick_time
 
-    d = float(jax.grad(stick)(p).static_friction)
-    fd = float(_central(stick, p, "static_friction", 1.0))
-    assert d == pytest.approx(fd, rel=1e-4)
+    grad = jax.grad(stick)(p)
+    # 44.48 m/s lies 0.035 m/s below the crossing-sliding point, where the stick time
+    # vanishes: steps that move it by ~5e-4 m/s keep the difference quotient linear
+    for name, h in (
+        ("static_friction", 1.0),
+        ("spring_stiffness", 30.0),
+        ("conicity", 3e-6),
+    ):
+        fd = float(_central(stick, p, name, h))
+        assert float(getattr(grad, name)) == pytest.approx(fd, rel=1e-4), name
+
+
+def test_vmapped_cycle_equals_loop():
+    # a batch of conicities in one compiled shooting; lanes agree with single runs
+    # to Newton's convergence (vectorised math differs in the last bits)
+    conicities = (0.15, 0.16)
+    stacked = jw.stack_params([P50.replace(conicity=c) for c in conicities])
+    batched = jax.vmap(_cycle_measures)(stacked)
+    for i, c in enumerate(conicities):
+        single = _cycle_measures(P50.replace(conicity=c))
+        np.testing.assert_allclose(
+            np.asarray(batched[i]), np.asarray(single), rtol=1e-9, atol=1e-15
+        )
 
 
 def test_failed_cycle_says_so_without_nan():
