@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from .cli import _add_common, _emit, make_params, parse_state
+from .cli import _emit, add_common, make_params, parse_state
 
 
 def _finite_or_none(values):
@@ -117,7 +117,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "lyapunov", help="Lyapunov spectrum of the nonsmooth flow (QR method)"
     )
-    _add_common(p, speed_default=50.0)
+    add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
     p.add_argument("--time", type=float, default=100.0, help="averaging time [s]")
     p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
@@ -133,7 +133,7 @@ def register(subparsers) -> None:
         help="attractor type (stationary, period-k, quasi-periodic, chaotic), "
         "symmetry and largest exponent",
     )
-    _add_common(p, speed_default=50.0)
+    add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
     p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
     p.add_argument("--points", type=int, default=100, help="section points to use")

@@ -6,14 +6,10 @@
 
 import argparse
 import json
-import sys
 
 import numpy as np
 
-
-def _fail(command: str, message: str) -> int:
-    print(f"jaxwheel {command}: error: {message}", file=sys.stderr)
-    return 2
+from .cli import fail as _fail
 
 
 def _params(args):

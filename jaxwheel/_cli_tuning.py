@@ -7,18 +7,14 @@
 import argparse
 import json
 import math
-import sys
 
 import numpy as np
+
+from .cli import add_common, fail as _fail, make_params
 
 
 _OBJECTIVES = ("hopf", "critical", "amplitude", "period", "stick_time", "rms")
 _MAXIMISED = ("hopf", "critical")  # the speeds: higher is safer
-
-
-def _fail(command: str, message: str) -> int:
-    print(f"jaxwheel {command}: error: {message}", file=sys.stderr)
-    return 2
 
 
 def _objective(args):
@@ -29,21 +25,10 @@ def _objective(args):
     return objective_by_name(args.objective, speed=args.speed)
 
 
-def _params(args):
-    from .cli import make_params
-
-    speed = args.speed
-    args.speed = None  # the objective fixes the speed; params keep their own
-    try:
-        return make_params(args).replace(speed=speed)
-    finally:
-        args.speed = speed
-
-
 def _run_sensitivity(args) -> int:
     from ._sensitivity import sensitivity
 
-    params = _params(args)
+    params = make_params(args)
     try:
         s = sensitivity(_objective(args), params)
     except (RuntimeError, ValueError) as e:
@@ -89,7 +74,7 @@ def _parse_bounds(items, free) -> dict:
 def _run_tune(args) -> int:
     from ._tune import tune
 
-    params = _params(args)
+    params = make_params(args)
     free = tuple(args.free)
     bounds = _parse_bounds(args.bounds, free)
     maximize = args.maximize
@@ -133,19 +118,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
         "period, stick_time: of the hunting cycle at --speed; rms: RMS lateral "
         "acceleration over 5-10 s at --speed",
     )
-    parser.add_argument(
-        "--speed",
-        type=float,
-        default=50.0,
-        help="speed of the cycle and rms objectives [m/s]",
-    )
-    parser.add_argument(
-        "--set",
-        action="append",
-        metavar="NAME=VALUE",
-        help="set any WheelsetParams field (repeatable), e.g. static_friction=1000",
-    )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    # --speed (of the cycle and rms objectives), --set, --json
+    add_common(parser, speed_default=50.0)
 
 
 def register(subparsers) -> None:

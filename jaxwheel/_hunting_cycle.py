@@ -29,15 +29,13 @@ from jaxtyping import Complex
 from ._autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._coefficients import Coefficients
 from ._custom_types import Array, ArrayLike, Bool, Float, Int
-from ._integrate import _Options, run_lanes
 from ._params import check_params, WheelsetParams
-from ._periodic import Shooting
+from ._periodic import run_lane, Shooting
 from ._poincare import _run_section, section_state
-from ._simulate import broadcast_inputs
 from ._system import start_mode, WheelsetSystem
 
 
-_Z = jnp.array([0, 2, 3])
+_Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot)
 _MARGIN = 1e-6  # relative arrival margin below which the event sequence may change
 _CONDITION = 1e-6  # smallest singular value of DP - I below which we call it a fold
 
@@ -82,35 +80,9 @@ class HuntingCycle(eqx.Module):
 
 def _run(z, params, k, sh: Shooting):
     """One integration over k returns from the section point z: the lane."""
-    x0 = section_state(z)
-    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None])
-    opts = _Options(
-        rtol=float(sh.rtol),
-        atol=float(sh.atol),
-        max_steps=int(sh.max_steps),
-        max_events=int(sh.max_events),
-        num_saves=0,
-        record_events=True,
-        num_sections=int(k),
-        section="paper",
+    return run_lane(
+        section_state(z), params, k * sh.t_max, 0.0, k, sh.solver, sh._options(k)
     )
-    one = lambda v, dtype=z.dtype: jnp.full((1,), v, dtype)  # noqa: E731
-    lanes = run_lanes(
-        system,
-        flat_x0,
-        one(0.0),
-        one(k * sh.t_max),
-        jnp.full((1,), 2, jnp.int32),
-        one(0.0),
-        one(0.0),
-        jnp.full((1,), k, jnp.int32),
-        jnp.zeros((0,), z.dtype),
-        None,
-        sh.solver,
-        opts,
-        per_lane,
-    )
-    return jtu.tree_map(lambda a: a[0], lanes)
 
 
 def _measure(z, params, k, sh: Shooting):
@@ -147,12 +119,8 @@ def _measure(z, params, k, sh: Shooting):
     fs = system.stick_bound
     margin = jnp.abs(previous * force - fs) / fs
     margin = jnp.min(jnp.where(arrival, margin, jnp.inf))
-    diagnostics = (ok, jnp.sum(entry).astype(jnp.int32), lax_stop(margin))
+    diagnostics = (ok, jnp.sum(entry).astype(jnp.int32), jax.lax.stop_gradient(margin))
     return (residual, period, amplitude, stick), diagnostics
-
-
-def lax_stop(x):
-    return jax.lax.stop_gradient(x)
 
 
 def _newton(z0, params, k, sh: Shooting):
@@ -225,8 +193,10 @@ def _cycle(params, guess, k, sh):
         (p, guess), (dp, _) = primals, tangents
         values, info = _solve(p, guess, k, sh)
         z = values[0]
+        # three state directions of z, then one per parameter leaf
+        n = len(jtu.tree_leaves(p))
         directions = (
-            jnp.concatenate([jnp.eye(3, dtype=z.dtype), jnp.zeros((14, 3), z.dtype)]),
+            jnp.concatenate([jnp.eye(3, dtype=z.dtype), jnp.zeros((n, 3), z.dtype)]),
             jtu.tree_map(
                 lambda b: jnp.concatenate([jnp.zeros((3,), b.dtype), b]),
                 leaf_basis(p),
@@ -256,7 +226,7 @@ def _float_params(params):
 def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
     if guess is None:
         _, lanes = _run_section(
-            lax_stop(params),
+            jax.lax.stop_gradient(params),
             x0,
             transient=transient,
             n_points=k,
@@ -271,8 +241,10 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
         )
         x = lanes.section_points[0, 0]
         guess = jnp.where(jnp.isfinite(x), x, 0.0)[_Z]
-    (z, period, amplitude, stick), info = _cycle(params, lax_stop(guess), k, sh)
-    residual, a, it, converged, num_stick, margin = map(lax_stop, info)
+    (z, period, amplitude, stick), info = _cycle(
+        params, jax.lax.stop_gradient(guess), k, sh
+    )
+    residual, a, it, converged, num_stick, margin = map(jax.lax.stop_gradient, info)
     mult = jnp.linalg.eigvals(a + jnp.eye(3))
     mult = mult[jnp.argsort(-jnp.abs(mult))]
     condition = jnp.linalg.svd(a, compute_uv=False)[-1]

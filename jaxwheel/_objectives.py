@@ -92,11 +92,12 @@ class _CycleObjective(AbstractObjective):
     transient: float = 20.0
     k: int = eqx.field(default=1, static=True)
     shooting: Shooting = Shooting()
+    measure: ClassVar[str]  # the HuntingCycle field this objective is
 
-    def _cycle(self, params):
+    def evaluate(self, params):
         if self.speed is not None:
             params = params.replace(speed=self.speed)
-        return hunting_cycle(
+        c = hunting_cycle(
             params,
             guess=self.guess,
             x0=self.x0,
@@ -104,6 +105,7 @@ class _CycleObjective(AbstractObjective):
             k=self.k,
             shooting=self.shooting,
         )
+        return getattr(c, self.measure), c.differentiable
 
 
 class CycleAmplitude(_CycleObjective):
@@ -113,10 +115,7 @@ class CycleAmplitude(_CycleObjective):
 
     name: ClassVar[str] = "amplitude"
     unit: ClassVar[str] = "m"
-
-    def evaluate(self, params):
-        c = self._cycle(params)
-        return c.amplitude, c.differentiable
+    measure: ClassVar[str] = "amplitude"
 
 
 class CyclePeriod(_CycleObjective):
@@ -124,10 +123,7 @@ class CyclePeriod(_CycleObjective):
 
     name: ClassVar[str] = "period"
     unit: ClassVar[str] = "s"
-
-    def evaluate(self, params):
-        c = self._cycle(params)
-        return c.period, c.differentiable
+    measure: ClassVar[str] = "period"
 
 
 class CycleStickTime(_CycleObjective):
@@ -137,10 +133,7 @@ class CycleStickTime(_CycleObjective):
 
     name: ClassVar[str] = "stick_time"
     unit: ClassVar[str] = "s"
-
-    def evaluate(self, params):
-        c = self._cycle(params)
-        return c.stick_time, c.differentiable
+    measure: ClassVar[str] = "stick_time"
 
 
 class RMSResponse(AbstractObjective):

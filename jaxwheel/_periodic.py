@@ -113,28 +113,34 @@ def _parts(x):
     return tuple(x[..., i] for i in range(4))
 
 
+def run_lane(x0, params, t_end, transient, num_target, solver, opts):
+    """One lane of the integrator from the state `x0` at t = 0 (mode by the
+    Filippov rules), stopping at `t_end` or after `num_target` section points
+    recorded from `transient` on."""
+    one = lambda v, dtype=x0.dtype: jnp.reshape(jnp.asarray(v, dtype), (1,))  # noqa: E731
+    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None])
+    lanes = run_lanes(
+        system,
+        flat_x0,
+        one(0.0),
+        one(t_end),
+        jnp.full((1,), 2, jnp.int32),
+        one(0.0),
+        one(transient),
+        one(num_target, jnp.int32),
+        jnp.zeros((0,), x0.dtype),
+        None,
+        solver,
+        opts,
+        per_lane,
+    )
+    return jtu.tree_map(lambda a: a[0], lanes)
+
+
 @eqx.filter_jit
 def _kernel(x0, params, dparams, t_end, transient, num_target, solver, opts):
-    one = lambda v, dtype=x0.dtype: jnp.reshape(jnp.asarray(v, dtype), (1,))  # noqa: E731
-
     def run(x0, params):
-        _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None])
-        lanes = run_lanes(
-            system,
-            flat_x0,
-            one(0.0),
-            one(t_end),
-            jnp.full((1,), 2, jnp.int32),
-            one(0.0),
-            one(transient),
-            one(num_target, jnp.int32),
-            jnp.zeros((0,), x0.dtype),
-            None,
-            solver,
-            opts,
-            per_lane,
-        )
-        lanes = jtu.tree_map(lambda a: a[0], lanes)
+        lanes = run_lane(x0, params, t_end, transient, num_target, solver, opts)
         diff = (
             lanes.x,
             lanes.t,

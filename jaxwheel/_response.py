@@ -26,13 +26,11 @@ import numpy as np
 
 from ._autodiff import forward_gradient_rule
 from ._coefficients import Coefficients
-from ._contact import creep_forces_parts
 from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._integrate import _Options, EventDrivenSolver, run_lanes
-from ._model import mode_field_parts
 from ._params import check_params, WheelsetParams
 from ._simulate import _check_positive_int, _check_state, _check_tolerances
-from ._system import AbstractFilippovSystem, filippov_rule, start_mode
+from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 
 
 Quantity = Literal[
@@ -54,36 +52,29 @@ _QUANTITIES = {
 _GRAZING = 1e-6  # m/s^2: below this the event sequence may change
 
 
-class _AccumulatingWheelset(AbstractFilippovSystem):
-    """The wheelset with a fifth component accumulating q^2."""
+class _Accumulating(AbstractFilippovSystem):
+    """A system with one more component, accumulating q^2 of its state and field."""
 
-    coefficients: Coefficients
+    base: AbstractFilippovSystem
     quantity: str = eqx.field(static=True)
 
     @property
     def stick_bound(self):
-        return self.coefficients.static_friction
+        return self.base.stick_bound
 
     def _with_cost(self, x, f):
         q = _QUANTITIES[self.quantity](x, f)
         return f + (q * q,)
 
     def field(self, x, mode):
-        x4 = x[:4]
-        return self._with_cost(x4, mode_field_parts(x4, mode, self.coefficients))
+        return self._with_cost(x[:4], self.base.field(x[:4], mode))
 
     def switching_force(self, x):
-        c = self.coefficients
-        return 2 * creep_forces_parts(*x[:4], c)[1] + c.two_ks * x[0]
+        return self.base.switching_force(x[:4])
 
     def after_event(self, x, mode):
-        c = self.coefficients
-        x4 = x[:4]
-        forces = creep_forces_parts(*x4, c)
-        r = 2 * forces[1] + c.two_ks * x[0]
-        new, kind = filippov_rule(mode, r, c.static_friction)
-        f = mode_field_parts(x4, new.astype(x[0].dtype), c, forces)
-        return new, kind, self._with_cost(x4, f)
+        new, kind, f = self.base.after_event(x[:4], mode)
+        return new, kind, self._with_cost(x[:4], f)
 
 
 class Response(eqx.Module):
@@ -108,7 +99,7 @@ class Response(eqx.Module):
     differentiable: Bool[Array, "*batch"]
 
 
-class _Options5(eqx.Module):
+class _ResponseOptions(eqx.Module):
     quantity: str = eqx.field(static=True)
     start: float = eqx.field(static=True)
     end: float = eqx.field(static=True)
@@ -116,9 +107,11 @@ class _Options5(eqx.Module):
     solver: EventDrivenSolver = EventDrivenSolver()
 
 
-def _run(params, x0, o: _Options5):
-    c = Coefficients.of(jax.tree_util.tree_map(lambda a: jnp.reshape(a, (1,)), params))
-    system = _AccumulatingWheelset(c, o.quantity)
+def _measure(params, x0, o: _ResponseOptions):
+    """One integration: the mean square (differentiable) and, as floats, the
+    smallest |yddot| at an arrival on Sigma, the event count and the result code."""
+    batched = jax.tree_util.tree_map(lambda a: jnp.reshape(a, (1,)), params)
+    system = _Accumulating(WheelsetSystem(Coefficients.of(batched)), o.quantity)
     dtype = x0.dtype
     x05 = jnp.concatenate([x0, jnp.zeros((1,), dtype)])[None]
     one = lambda v: jnp.full((1,), v, dtype)  # noqa: E731
@@ -137,46 +130,35 @@ def _run(params, x0, o: _Options5):
         o.opts,
         True,
     )
-    return jax.tree_util.tree_map(lambda a: a[0], lanes)
-
-
-def _mean_square(params, x0, o: _Options5):
-    lane = _run(params, x0, o)
+    lane = jax.tree_util.tree_map(lambda a: a[0], lanes)
     q = lane.save_ys[:, 4]
-    ms = (q[1] - q[0]) / (o.end - o.start)
     ok = lane.result == 0
-    return jnp.where(ok, ms, 0.0)
+    ms = jnp.where(ok, (q[1] - q[0]) / (o.end - o.start), 0.0)
+
+    # arrivals: events entered from a sliding mode; |yddot| there, on that side
+    wheelset = WheelsetSystem(Coefficients.of(jax.lax.stop_gradient(params)))
+    x4 = tuple(x0[i] for i in range(4))
+    previous = jnp.concatenate([start_mode(wheelset, x4)[None], lane.event_modes[:-1]])
+    valid = jnp.arange(lane.event_times.shape[0]) < lane.num_events
+    states = jnp.where(valid[:, None], jax.lax.stop_gradient(lane.event_states), 0.0)
+
+    def arrival_acceleration(x, before):
+        f = wheelset.field(tuple(x[i] for i in range(4)), before.astype(x.dtype))
+        return jnp.abs(f[1])
+
+    acc = jax.vmap(arrival_acceleration)(states, previous)
+    min_acc = jnp.min(jnp.where(valid & (previous != 0), acc, jnp.inf))
+    return ms, min_acc, lane.num_events.astype(dtype), lane.result.astype(dtype)
 
 
-_mean_square_differentiable = forward_gradient_rule(_mean_square)
+_measure_differentiable = forward_gradient_rule(_measure)
 
 
 @eqx.filter_jit
-def _response(params, x0, o: _Options5):
-    ms = _mean_square_differentiable(params, x0, o)
-    lane = _run(jax.lax.stop_gradient(params), x0, o)
-    c = Coefficients.of(jax.lax.stop_gradient(params))
-    e = lane.event_times.shape[0]
-    valid = jnp.arange(e) < lane.num_events
-    # arrivals: events entered from a sliding mode; |yddot| there, on that side
-    modes_before = jnp.concatenate(
-        [jnp.full((1,), 9, jnp.int32), lane.event_modes[:-1]]
-    )
-    states = jnp.where(valid[:, None], lane.event_states, 0.0)
-
-    def arrival_accel(x, before):
-        f = mode_field_parts(tuple(x[i] for i in range(4)), before.astype(x.dtype), c)
-        return jnp.abs(f[1])
-
-    # the mode before the first event is the start mode; later, the previous entered
-    m0 = start_mode(
-        _AccumulatingWheelset(c, o.quantity), tuple(x0[i] for i in range(4))
-    )
-    modes_before = modes_before.at[0].set(m0)
-    acc = jax.vmap(arrival_accel)(states, modes_before)
-    arrival = valid & (modes_before != 0)
-    min_acc = jnp.min(jnp.where(arrival, acc, jnp.inf))
-    ok = lane.result == 0
+def _response(params, x0, o: _ResponseOptions):
+    ms, min_acc, num_events, result = _measure_differentiable(params, x0, o)
+    min_acc = jax.lax.stop_gradient(min_acc)
+    ok = result == 0
     ms_pos = jnp.maximum(ms, 0.0)
     # sqrt has an infinite derivative at 0 (a stuck, motionless window)
     safe = jnp.where(ms_pos > 0, ms_pos, 1.0)
@@ -184,9 +166,9 @@ def _response(params, x0, o: _Options5):
     return Response(
         rms=rms,
         mean_square=ms,
-        num_events=lane.num_events,
+        num_events=jax.lax.stop_gradient(num_events).astype(jnp.int32),
         min_arrival_acceleration=min_acc,
-        result=lane.result,
+        result=jax.lax.stop_gradient(result).astype(jnp.int32),
         differentiable=ok & (min_acc > _GRAZING),
     )
 
@@ -262,4 +244,4 @@ def rms_response(
         num_sections=0,
         section="none",
     )
-    return _response(params, x0, _Options5(quantity, start, end, opts, solver))
+    return _response(params, x0, _ResponseOptions(quantity, start, end, opts, solver))

@@ -90,12 +90,17 @@ class _Transform(eqx.Module):
     lower: Float[Array, " nfree"]
     upper: Float[Array, " nfree"]
 
-    def to_params(self, u):
+    def _kinds(self):
+        """Masks of two finite bounds and of a lower bound only, the lower bound
+        (0 where infinite) and the span (1 unless two bounds)."""
         lo, hi = self.lower, self.upper
         two = jnp.isfinite(lo) & jnp.isfinite(hi)
         one = jnp.isfinite(lo) & ~two
         lo0 = jnp.where(jnp.isfinite(lo), lo, 0.0)
-        span = jnp.where(two, hi - lo0, 1.0)
+        return two, one, lo0, jnp.where(two, hi - lo0, 1.0)
+
+    def to_params(self, u):
+        two, one, lo0, span = self._kinds()
         return jnp.where(
             two,
             lo0 + span * jax.nn.sigmoid(u),
@@ -103,11 +108,7 @@ class _Transform(eqx.Module):
         )
 
     def to_free(self, p):
-        lo, hi = self.lower, self.upper
-        two = jnp.isfinite(lo) & jnp.isfinite(hi)
-        one = jnp.isfinite(lo) & ~two
-        lo0 = jnp.where(jnp.isfinite(lo), lo, 0.0)
-        span = jnp.where(two, hi - lo0, 1.0)
+        two, one, lo0, span = self._kinds()
         s = jnp.clip((p - lo0) / span, 1e-12, 1 - 1e-12)
         gap = jnp.maximum(p - lo0, 1e-300)
         return jnp.where(

@@ -45,7 +45,13 @@ def make_params(args) -> WheelsetParams:
         raise SystemExit(str(e)) from None
 
 
-def _add_common(parser, speed_default=None):
+def fail(command: str, message: str) -> int:
+    """Print a subcommand's error and return its exit status, 2."""
+    print(f"jaxwheel {command}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def add_common(parser, speed_default=None):
     parser.add_argument(
         "--speed", type=float, default=speed_default, help="speed V [m/s]"
     )
@@ -195,11 +201,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("equilibria", help="boundary equilibria and the stuck set")
-    _add_common(p)
+    add_common(p)
     p.set_defaults(func=_cmd_equilibria)
 
     p = sub.add_parser("section", help="Poincare section points {ydot=0, y>=0}")
-    _add_common(p, speed_default=50.0)
+    add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
     p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
     p.add_argument("--points", type=int, default=10, help="number of points")
@@ -210,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "diagram", help="bifurcation diagram: section points over a speed sweep"
     )
-    _add_common(p)
+    add_common(p)
     p.add_argument("--from", type=float, default=35.0, help="first value [35]")
     p.add_argument("--to", type=float, default=65.0, help="last value [65]")
     p.add_argument("--num", type=int, default=241, help="number of values [241]")
