@@ -59,6 +59,11 @@ class EventDrivenSolver(eqx.Module):
     - `root_iterations`: safeguarded Newton iterations on the dense output (Newton
         converges quadratically from the secant start on a sub-interval of the step:
         4 reach machine precision).
+    - `dtmax`: the largest step [s] (`None`: unbounded). The controller sees only the
+        state's error: at an exact equilibrium (a stuck stationary state) that is 0,
+        the steps grow by `factormax` each time, and anything carried along without
+        error control (tangents of `jax.jvp`, a perturbation) leaves the explicit
+        stability region $|h\lambda| \lesssim 3.3$ (Dopri5) of the fast modes.
     """
 
     solver: diffrax.AbstractAdaptiveSolver = diffrax.Dopri5()
@@ -67,6 +72,7 @@ class EventDrivenSolver(eqx.Module):
     factormax: float = eqx.field(default=10.0, static=True)
     event_samples: int = eqx.field(default=8, static=True)
     root_iterations: int = eqx.field(default=4, static=True)
+    dtmax: float | None = eqx.field(default=None, static=True)
 
     def __check_init__(self):
         if not (0 < self.safety <= 1):
@@ -75,6 +81,8 @@ class EventDrivenSolver(eqx.Module):
             raise ValueError("need 0 < factormin < 1 < factormax.")
         if self.event_samples < 1 or self.root_iterations < 1:
             raise ValueError("event_samples and root_iterations must be >= 1.")
+        if self.dtmax is not None and not (0 < self.dtmax < float("inf")):
+            raise ValueError(f"dtmax must be None or finite and > 0, got {self.dtmax}.")
 
 
 class GeneralSection(eqx.Module):
@@ -287,6 +295,8 @@ def _lane_step(
     proposal = jnp.where(
         accept & clipped, jnp.maximum(proposal, lax.stop_gradient(lane.dt)), proposal
     )
+    if alg.dtmax is not None:
+        proposal = jnp.minimum(proposal, alg.dtmax)
 
     # --- events on the accepted step ---
     interp = solver.interpolation_cls(t0=0.0, t1=dt, y0=lane.x, y1=y1, k=dense_k)
@@ -466,6 +476,8 @@ def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
     mode = jnp.where(mode0 == 2, start_mode(system, x), mode0).astype(jnp.int32)
     f = lambda x: system.field(x, mode.astype(dtype))  # noqa: E731
     dt = jnp.where(dt0 > 0, dt0, _initial_dt(x, f, order, opts.rtol, opts.atol))
+    if alg.dtmax is not None:
+        dt = jnp.minimum(dt, alg.dtmax)
     nan = jnp.asarray(jnp.nan, dtype)
     s = opts.num_saves
     e = opts.max_events if opts.record_events else 0

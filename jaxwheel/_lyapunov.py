@@ -29,6 +29,7 @@ both orbits carry errors of about the tolerance, which corrupt a separation that
 not much larger.
 """
 
+import dataclasses
 import warnings
 from collections.abc import Callable
 
@@ -49,11 +50,14 @@ from ._system import AbstractFilippovSystem, start_mode
 Flow = Callable[[Array, float], Array]
 
 _NONFINITE = RESULTS.nonfinite_state._value
-_SAVES_PER_STEP = 4  # `simulate` never steps past the fourth next save time
 # Largest step for the wheelset's tangents: the creep modes contract at up to
 # ~700 /s for V >= 35 m/s (lateral 2C/(m V Psi), yaw 2a^2 C/(I V Phi)), and Dopri5 is
-# stable for |h lambda| < 3.3; on moving orbits the steps are ~3 ms anyway at 1e-7.
-_WHEELSET_MAX_STEP = 4e-3
+# stable for |h lambda| < 3.3. Stability alone would allow 4 ms, but then at a stuck
+# state (where nothing else limits the step) the discrete decay exp(h lambda) is
+# Dopri5's polynomial R(h lambda), 5 % off at h lambda = -1.8 (measured: -423.5
+# against -448.2 /s); at 2 ms, h lambda = -0.9, the error is 4e-4 (R - exp ~ z^6/3600)
+# for ~35 % more steps on a cycle at 1e-7 (measured at 50 m/s).
+_WHEELSET_MAX_STEP = 2e-3
 
 
 class LyapunovSpectrum(eqx.Module):
@@ -501,20 +505,17 @@ class FilippovFlow(eqx.Module):
         stuck = (start_mode(system, parts) == 0).reshape(x.shape[:-1])
         ydot = jnp.where(stuck, lax.stop_gradient(x[..., 1]), x[..., 1])
         x = x.at[..., 1].set(ydot)
-        dt = float(dt)
-        ts = None
-        if self.max_step is not None and np.isfinite(self.max_step):
-            # simulate ends each step at the latest on the fourth next save time
-            count = int(np.ceil(_SAVES_PER_STEP * dt / self.max_step)) + 1
-            ts = np.linspace(0.0, dt, max(count, 2))
+        solver = self.solver
+        if self.max_step is not None:
+            cap = min(self.max_step, solver.dtmax or self.max_step)
+            solver = dataclasses.replace(solver, dtmax=cap)
         traj = simulate(
             self.system,
             x,
-            dt,
-            ts=ts,
+            float(dt),
             rtol=self.rtol,
             atol=self.atol,
-            solver=self.solver,
+            solver=solver,
             max_steps=self.max_steps,
             max_events=self.max_events,
             throw=False,
@@ -566,7 +567,7 @@ def lyapunov_spectrum(
     - `rtol`, `atol`, `solver`, `max_steps`, `max_events`: of each interval's
         [`jaxwheel.simulate`][].
     - `max_step`: the largest integration step (see [`jaxwheel.FilippovFlow`][]);
-        `None`: 4 ms for the wheelset (below the stability limit of its creep modes,
+        `None`: 2 ms for the wheelset (below the stability limit of its creep modes,
         which a stuck state needs), unbounded for other systems.
     - `batches`, `throw`: as in [`jaxwheel.flow_lyapunov_spectrum`][].
 

@@ -252,9 +252,10 @@ def test_wheelset_stuck_state_collapses_the_sliding_direction():
     # y and psi: neutral, but psi drifts at -lambda V y / (a r0), so their finite-time
     # exponents are of order +-log(c T)/T, not 0
     np.testing.assert_allclose(lam[:2], expected[:2], rtol=1e-6, atol=1e-6)
-    # psidot, the creep damping (-448 /s): nothing moves, so only max_step (4 ms,
-    # h lambda = -1.8) sets the accuracy of the discrete decay: 5 % here
-    assert lam[2] == pytest.approx(expected[2], rel=0.08)
+    # psidot, the creep damping (-448 /s): nothing moves, so only the step cap
+    # (EventDrivenSolver.dtmax, 2 ms: h lambda = -0.9) sets the accuracy of the
+    # discrete decay: Dopri5's R(z) - exp(z) ~ z^6/3600 gives 4e-4 relative
+    assert lam[2] == pytest.approx(expected[2], rel=1e-3)
     assert lam[3] < 0.5 * spec.resolution  # collapsed, not a spurious neutral one
 
 

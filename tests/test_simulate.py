@@ -125,6 +125,28 @@ def test_coulomb_oscillator_closed_form():
     np.testing.assert_allclose(traj.x_final[0], exact.stop_position, atol=1e-9)
 
 
+def test_dtmax_caps_the_step_and_keeps_the_answer():
+    # The Coulomb oscillator above, stuck for good after 0.33 s: with no cap the
+    # error estimate is 0 in stick and the steps grow tenfold each; capped at 1 ms
+    # every one of the 2 s needs at least 2000 steps, and the closed form still holds.
+    m, ks, force = 1022.0, 1.0e6, 1000.0
+    params = P.replace(
+        creep_constant=1e-20, static_friction=force, kinetic_friction=force
+    )
+    exact = ref.coulomb_oscillator(m, 2 * ks, force, 0.0037)
+    free = jw.simulate(params, [0.0037, 0, 0, 0], 2.0, **TIGHT)
+    solver = jw.EventDrivenSolver(dtmax=1e-3)
+    capped = jw.simulate(params, [0.0037, 0, 0, 0], 2.0, solver=solver, **TIGHT)
+    assert int(capped.stats.num_accepted) >= 2000 > int(free.stats.num_accepted)
+    n = int(capped.num_events)
+    np.testing.assert_allclose(
+        capped.event_times[:n], exact.turning_times[1:], atol=1e-9
+    )
+    np.testing.assert_allclose(capped.x_final[0], exact.stop_position, atol=1e-9)
+    with pytest.raises(ValueError, match="dtmax"):
+        jw.EventDrivenSolver(dtmax=0.0)
+
+
 def test_stick_exit_closed_form():
     # Stuck with psidot = -lambda y V / (a r0) (the paper's stick yaw rate) the
     # longitudinal creepage is zero, so psidot stays constant and psi is linear in t.
