@@ -35,6 +35,7 @@ from ._critical import (  # noqa: E402
 )
 from ._diagram import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,
+    classify_diagram as classify_diagram,
     diagram as diagram,
 )
 from ._equilibria import (  # noqa: E402

@@ -218,6 +218,24 @@ def _mirror_distance(points, valid, mirror, mirror_valid, tol, quantile):
     return jnp.maximum(forth, back) / (_SPACINGS * spacing + 1.0)
 
 
+def _decays_to_zero(amp, valid, tol, fraction):
+    """Amplitudes falling by more than `tol` at every return, whose Aitken limit of
+    the last three is below `fraction` of the last (NaN-padded at the end)."""
+    pairs = valid[..., 1:] & valid[..., :-1]
+    falls = jnp.all(
+        jnp.where(pairs, amp[..., :-1] - amp[..., 1:] > tol[..., None], True), -1
+    )
+    n = jnp.sum(valid, axis=-1)
+    last = lambda j: jnp.take_along_axis(  # noqa: E731
+        amp, jnp.maximum(n - 1 - j, 0)[..., None], axis=-1
+    )[..., 0]
+    a0, a1, a2 = last(2), last(1), last(0)
+    second = a2 - 2 * a1 + a0
+    limit = a2 - (a2 - a1) ** 2 / jnp.where(second != 0, second, 1.0)
+    converging = (second > 0) & (jnp.abs(limit) < fraction * a2)
+    return falls & converging & (n >= 3)
+
+
 def classify_points(
     points: Float[ArrayLike, "*batch nsample d"],
     *,
@@ -230,6 +248,7 @@ def classify_points(
     min_points: int | None = None,
     amplitude_component: int | None = None,
     amplitude_tol: float = 0.0,
+    decay_fraction: float = 0.1,
     zero_tol: float = 0.01,
     confidence: float = 3.0,
     curve_tol: float = 0.05,
@@ -259,6 +278,14 @@ def classify_points(
     - `min_points`: fewer valid points mean stationary (default `nsample`).
     - `amplitude_component`, `amplitude_tol`: also stationary when every
         $|p_c| <$ `amplitude_tol` for that component (the wheelset: 0, i.e. $y$).
+    - `decay_fraction`: with `amplitude_component`, also stationary when $|p_c|$
+        falls by more than the tolerance at every return and the limit of its last
+        three values by Aitken's extrapolation,
+        $a_\infty = a_n - (a_n - a_{n-1})^2/(a_n - 2a_{n-1} + a_{n-2})$, is below
+        `decay_fraction` times $a_n$: the orbit is still converging, geometrically,
+        to a stationary state (the wheelset's ever slower stick-slip below the
+        critical speed never stops in finite time), not to a cycle of finite
+        amplitude.
     - `zero_tol`, `confidence`: chaotic when $\lambda_1 >$ `zero_tol` +
         `confidence` $\cdot\,\sigma$; consistent with zero when $|\lambda_1|$ is at
         most that. `zero_tol` is in the exponent's units (1/s for the wheelset): a
@@ -301,6 +328,7 @@ def classify_points(
             min_points=min_points,
             amplitude_component=amplitude_component,
             amplitude_tol=float(amplitude_tol),
+            decay_fraction=float(decay_fraction),
             zero_tol=float(zero_tol),
             confidence=float(confidence),
             curve_tol=float(curve_tol),
@@ -316,6 +344,7 @@ class _Thresholds(eqx.Module):
     min_points: int = eqx.field(static=True)
     amplitude_component: int | None = eqx.field(static=True)
     amplitude_tol: float = eqx.field(static=True)
+    decay_fraction: float = eqx.field(static=True)
     zero_tol: float = eqx.field(static=True)
     confidence: float = eqx.field(static=True)
     curve_tol: float = eqx.field(static=True)
@@ -334,6 +363,9 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
     if o.amplitude_component is not None:
         amp = jnp.abs(safe[..., o.amplitude_component])
         stationary |= jnp.all(jnp.where(valid, amp < o.amplitude_tol, True), axis=-1)
+        stationary |= _decays_to_zero(
+            amp, valid, tol[..., o.amplitude_component], o.decay_fraction
+        )
     period = _period(safe, valid, tol[..., None, :], o.max_period)
     clusters = _num_clusters(safe, valid, tol)
     violations = _curve_violations(safe, valid)
@@ -384,6 +416,20 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
         num_points=num_points,
         curve_violations=violations,
         mirror_distance=mirror_distance,
+    )
+
+
+def wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence) -> dict:
+    """Options of `classify_points` for wheelset section points integrated at
+    `rtol`, `atol`: cluster tolerance 1e4 `rtol` relative (`_CLUSTER_FACTOR`),
+    stationary below a $y$ amplitude of `amplitude_tol` metres."""
+    return dict(
+        rtol=min(_CLUSTER_FACTOR * rtol, 0.1),
+        atol=10 * atol,  # a floor, for components near zero
+        amplitude_component=0,
+        amplitude_tol=amplitude_tol,
+        zero_tol=zero_tol,
+        confidence=confidence,
     )
 
 
@@ -443,14 +489,7 @@ def classify_attractor(
         solver=solver,
         throw=False,
     )
-    options = dict(
-        rtol=min(_CLUSTER_FACTOR * rtol, 0.1),
-        atol=10 * atol,  # a floor, for components near zero
-        amplitude_component=0,
-        amplitude_tol=amplitude_tol,
-        zero_tol=zero_tol,
-        confidence=confidence,
-    )
+    options = wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence)
     points = sec.points[..., 0, :, :]
     mirror = sec.points[..., 1, :, :]
     first = classify_points(points, mirror_points=mirror, **options)

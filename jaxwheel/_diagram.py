@@ -12,6 +12,11 @@ Two ways to sweep, as in the paper:
 Long sweeps run in chunks of grid values with a progress bar; with a `checkpoint`
 directory each finished chunk is written to disk and an interrupted run resumes
 without recomputing finished chunks.
+
+Each run is then classified (stationary, period-$k$, quasi-periodic, chaotic,
+symmetric or one of a mirror pair) from its section points, its mirror run's, and
+optionally its largest Lyapunov exponent; the classification is stored with the
+diagram and in its netCDF file.
 """
 
 import dataclasses
@@ -25,8 +30,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._classify import (
+    AttractorKind,
+    Classification,
+    classify_points,
+    Symmetry,
+    wheelset_thresholds,
+)
 from ._custom_types import Array, Float, Int
 from ._integrate import EventDrivenSolver
+from ._lyapunov import lyapunov_spectrum
 from ._params import field_names, WheelsetParams
 from ._poincare import poincare
 from ._solution import RESULTS
@@ -56,6 +69,9 @@ class BifurcationDiagram(eqx.Module):
     - `directions`, `parameter`, `transient`, `rtol`, `atol`, `base`: how it was
         made (`parameter` names the swept `WheelsetParams` field; `base` holds the
         other parameters).
+    - `classification`: a [`jaxwheel.Classification`][] with batch shape
+        `(ndir, nval, nic)`, or `None` if the diagram was not classified (see
+        [`jaxwheel.classify_diagram`][]).
     """
 
     values: Float[Array, " nval"]
@@ -71,6 +87,7 @@ class BifurcationDiagram(eqx.Module):
     transient: float = eqx.field(static=True)
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
+    classification: Classification | None = None
 
     def to_xarray(self):
         """The diagram as an `xarray.Dataset` (dims direction, value, ic, sample,
@@ -89,15 +106,25 @@ class BifurcationDiagram(eqx.Module):
             if name != self.parameter:
                 attrs[f"param_{name}"] = float(np.asarray(getattr(self.base, name)))
         dims = ("direction", self.parameter, "ic")
+        data = {
+            "points": (dims + ("sample", "component"), np.asarray(self.points)),
+            "num_points": (dims, np.asarray(self.num_points)),
+            "final_states": (dims + ("component",), np.asarray(self.final_states)),
+            "result": (dims, np.asarray(self.result)),
+            "final_times": (dims, np.asarray(self.final_times)),
+            "x0": (("ic", "component"), np.asarray(self.x0)),
+        }
+        if self.classification is not None:
+            for name in _CLASSIFICATION_FIELDS:
+                data[name] = (dims, np.asarray(getattr(self.classification, name)))
+            attrs["kind_codes"] = ", ".join(
+                f"{k.value} {k.name.lower()}" for k in AttractorKind
+            )
+            attrs["symmetry_codes"] = ", ".join(
+                f"{k.value} {k.name.lower()}" for k in Symmetry
+            )
         return xr.Dataset(
-            data_vars={
-                "points": (dims + ("sample", "component"), np.asarray(self.points)),
-                "num_points": (dims, np.asarray(self.num_points)),
-                "final_states": (dims + ("component",), np.asarray(self.final_states)),
-                "result": (dims, np.asarray(self.result)),
-                "final_times": (dims, np.asarray(self.final_times)),
-                "x0": (("ic", "component"), np.asarray(self.x0)),
-            },
+            data_vars=data,
             coords={
                 "direction": list(self.directions),
                 self.parameter: np.asarray(self.values),
@@ -135,7 +162,73 @@ class BifurcationDiagram(eqx.Module):
             transient=float(ds.attrs["transient"]),
             rtol=float(ds.attrs["rtol"]),
             atol=float(ds.attrs["atol"]),
+            classification=_read_classification(ds),
         )
+
+    def kinds(self) -> list[list[str]]:
+        """The classification in words, `[direction][value]` for the first initial
+        state (e.g. `"symmetric period-1"`); empty if not classified."""
+        if self.classification is None:
+            return []
+        c = jax.tree_util.tree_map(np.asarray, self.classification)
+        return [
+            [_in_words(c, d, v) for v in range(self.values.shape[0])]
+            for d in range(len(self.directions))
+        ]
+
+    def segments(self, direction: int = 0) -> list[tuple[float, float, str]]:
+        """Runs of grid values with one classification, `(first, last, words)`, for
+        the first initial state of `directions[direction]`."""
+        kinds = self.kinds()
+        if not kinds:
+            return []
+        values = np.asarray(self.values)
+        out = []
+        for v, words in enumerate(kinds[direction]):
+            if out and out[-1][2] == words:
+                out[-1] = (out[-1][0], float(values[v]), words)
+            else:
+                out.append((float(values[v]), float(values[v]), words))
+        return out
+
+
+_CLASSIFICATION_FIELDS = (
+    "kind",
+    "period",
+    "num_clusters",
+    "symmetry",
+    "largest_exponent",
+    "exponent_stderr",
+    "curve_violations",
+    "mirror_distance",
+)
+
+
+def _in_words(c: Classification, d: int, v: int) -> str:
+    kind = AttractorKind(int(c.kind[d, v, 0]))
+    text = {
+        AttractorKind.STATIONARY: "stationary",
+        AttractorKind.PERIODIC: f"period-{int(c.period[d, v, 0])}",
+        AttractorKind.QUASIPERIODIC: "quasi-periodic",
+        AttractorKind.CHAOTIC: "chaotic",
+        AttractorKind.UNDECIDED: "undecided",
+    }[kind]
+    symmetry = Symmetry(int(c.symmetry[d, v, 0]))
+    if symmetry != Symmetry.UNKNOWN and kind != AttractorKind.UNDECIDED:
+        text = f"{symmetry.name.lower()} {text}"
+    return text
+
+
+def _read_classification(ds) -> Classification | None:
+    if "kind" not in ds:
+        return None
+    get = {name: jnp.asarray(ds[name].values) for name in _CLASSIFICATION_FIELDS}
+    lam, sigma = get["largest_exponent"], get["exponent_stderr"]
+    return Classification(
+        **get,
+        confidence=lam / sigma,
+        num_points=jnp.asarray(ds["num_points"].values),
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,6 +323,9 @@ def diagram(
     progress: bool = True,
     checkpoint: str | pathlib.Path | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
+    classify: bool = True,
+    exponents: bool = False,
+    exponent_time: float = 50.0,
 ) -> BifurcationDiagram:
     r"""Brute-force bifurcation diagram of the Poincare map over a parameter grid.
 
@@ -254,6 +350,11 @@ def diagram(
     - `checkpoint`: a directory; each finished chunk is saved there and a later call
         with the same arguments resumes from it.
     - `on_chunk`: called as `on_chunk(done, total)` after each chunk.
+    - `classify`, `exponents`, `exponent_time`: classify every run and store it with
+        the diagram ([`jaxwheel.classify_diagram`][]; with `exponents`, the largest
+        Lyapunov exponent over `exponent_time` seconds is computed for the runs whose
+        points are neither stationary nor periodic, to tell chaos from a torus;
+        checkpointed too).
 
     **Returns:** a [`jaxwheel.BifurcationDiagram`][].
 
@@ -392,7 +493,7 @@ def diagram(
         bar.close()
 
     stack = lambda i: jnp.asarray(np.stack([out[d][i] for d in directions]))  # noqa: E731
-    return BifurcationDiagram(
+    diag = BifurcationDiagram(
         values=jnp.asarray(values),
         points=stack(0),
         num_points=stack(1),
@@ -407,6 +508,162 @@ def diagram(
         rtol=float(rtol),
         atol=float(atol),
     )
+    if not classify:
+        return diag
+    return classify_diagram(
+        diag,
+        exponents=exponents,
+        exponent_time=exponent_time,
+        solver=solver,
+        progress=progress,
+        checkpoint=None
+        if checkpoint is None
+        else pathlib.Path(checkpoint) / "exponents",
+    )
+
+
+def _mirror_index(x0: np.ndarray) -> np.ndarray:
+    """For each initial state the index of its mirror $-x_0$ among them (-1: none;
+    a state at the origin is its own mirror, which says nothing)."""
+    out = np.full(x0.shape[0], -1)
+    for i, xi in enumerate(x0):
+        if not np.any(xi):
+            continue
+        for j, xj in enumerate(x0):
+            if j != i and np.array_equal(xj, -xi):
+                out[i] = j
+                break
+    return out
+
+
+def classify_diagram(
+    diag: BifurcationDiagram,
+    *,
+    exponents: bool = False,
+    exponent_time: float = 50.0,
+    interval: float = 0.5,
+    amplitude_tol: float = 1e-6,
+    zero_tol: float = 0.01,
+    confidence: float = 3.0,
+    solver: EventDrivenSolver = EventDrivenSolver(),
+    chunk_size: int = 64,
+    progress: bool = True,
+    checkpoint: str | pathlib.Path | None = None,
+) -> BifurcationDiagram:
+    r"""Classify every run of a bifurcation diagram and store the result with it.
+
+    Each run's section points are classified by [`jaxwheel.classify_points`][]
+    (stationary, period-$k$, an invariant closed curve, or undecided; cluster
+    tolerance $10^4$ times the diagram's `rtol`; stationary below a $y$ amplitude of
+    `amplitude_tol`), with the run from the mirror initial state $-x_0$ at the same
+    value and direction as mirror points, so symmetric attractors are told from
+    mirror pairs (the diagram's `mirror=True` provides them; without a mirror run the
+    symmetry is `UNKNOWN`).
+
+    With `exponents`, the runs that are neither stationary nor periodic get their
+    largest Lyapunov exponent by the QR method ([`jaxwheel.lyapunov_spectrum`][],
+    one exponent, `exponent_time` seconds from the run's final state, renormalised
+    every `interval`), and are then called chaotic when
+    $\lambda_1 >$ `zero_tol` + `confidence` $\sigma$, quasi-periodic when
+    $|\lambda_1|$ is within that margin and the points lie on a closed curve. Those
+    runs go in chunks of `chunk_size` lanes with a progress bar, each finished chunk
+    saved in `checkpoint` if given.
+
+    **Returns:** the diagram with its `classification` field set.
+
+    **Example:**
+
+    ```python
+    diag = jw.diagram(jw.WheelsetParams(), jnp.linspace(55.0, 58.0, 13),
+                      exponents=True)
+    for first, last, words in diag.segments():
+        print(f"{first:.2f}-{last:.2f} m/s: {words}")
+    ```
+    """
+    points = np.asarray(diag.points)
+    index = _mirror_index(np.asarray(diag.x0))
+    mirror = points[:, :, np.maximum(index, 0)]
+    mirror = np.where((index >= 0)[None, None, :, None, None], mirror, np.nan)
+    options = wheelset_thresholds(
+        diag.rtol, diag.atol, amplitude_tol, zero_tol, confidence
+    )
+    first = classify_points(points, mirror_points=mirror, **options)
+    if not exponents:
+        return dataclasses.replace(diag, classification=first)
+    kind = np.asarray(first.kind)
+    wanted = (kind != AttractorKind.STATIONARY) & (kind != AttractorKind.PERIODIC)
+    wanted &= np.asarray(diag.result) == 0
+    lanes = np.argwhere(wanted)  # (n, 3): direction, value, ic
+    lam = np.full(kind.shape, np.nan)
+    sigma = np.full(kind.shape, np.nan)
+    if len(lanes):
+        values = np.asarray(diag.values)[lanes[:, 1]]
+        states = np.asarray(diag.final_states)[tuple(lanes.T)]
+        store = _Checkpoint(
+            checkpoint,
+            {
+                "parameter": diag.parameter,
+                "values": values.tolist(),
+                "states": states.tolist(),
+                "lanes": lanes.tolist(),
+                "time": float(exponent_time),
+                "interval": float(interval),
+                "rtol": diag.rtol,
+                "atol": diag.atol,
+                "solver": repr(solver),
+                "params": {
+                    n: np.asarray(getattr(diag.base, n)).tolist() for n in field_names()
+                },
+            },
+        )
+        starts = list(range(0, len(lanes), chunk_size))
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(starts), desc="largest exponents", unit="chunk")
+        pieces = []
+        for i, start in enumerate(starts):
+            saved = store.load("lanes", i)
+            if saved is None:
+                # the same shape for every chunk; a power of two when all fit in one
+                width = min(chunk_size, 1 << (len(lanes) - 1).bit_length())
+                take = np.minimum(np.arange(start, start + width), len(lanes) - 1)
+                spec = lyapunov_spectrum(
+                    _with_value(diag.base, diag.parameter, jnp.asarray(values[take])),
+                    jnp.asarray(states[take]),
+                    time=float(exponent_time),
+                    interval=float(interval),
+                    num_exponents=1,
+                    rtol=diag.rtol,
+                    atol=diag.atol,
+                    solver=solver,
+                    throw=False,
+                )
+                count = min(chunk_size, len(lanes) - start)
+                saved = store.save(
+                    "lanes",
+                    i,
+                    [
+                        np.asarray(spec.exponents[:count, 0]),
+                        np.asarray(spec.stderr[:count, 0]),
+                    ],
+                )
+            pieces.append(saved)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        lam[tuple(lanes.T)] = np.concatenate([p[0] for p in pieces])
+        sigma[tuple(lanes.T)] = np.concatenate([p[1] for p in pieces])
+    second = classify_points(
+        points,
+        mirror_points=mirror,
+        largest_exponent=lam,
+        exponent_stderr=sigma,
+        **options,
+    )
+    return dataclasses.replace(diag, classification=second)
 
 
 def _config(base, values, x0, directions, run: _Run) -> dict:
@@ -452,7 +709,7 @@ class _Checkpoint:
         if self.directory is None or not self._path(kind, index).exists():
             return None
         with np.load(self._path(kind, index)) as f:
-            return [f[f"a{i}"] for i in range(_NUM_OUTPUTS)]
+            return [f[f"a{i}"] for i in range(len(f.files))]
 
     def save(self, kind, index, arrays):
         if self.directory is not None:

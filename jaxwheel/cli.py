@@ -177,6 +177,7 @@ def _cmd_diagram(args):
         atol=args.atol,
         checkpoint=args.resume,
         progress=not args.quiet,
+        exponents=args.exponents,
     )
     elapsed = time.perf_counter() - start
     diag.save(args.data)
@@ -191,6 +192,11 @@ def _cmd_diagram(args):
         + f" in {elapsed:.1f} s",
         file=sys.stderr,
     )
+    for k, direction in enumerate(diag.directions):
+        print(f"attractors, sweep {direction} (from x0):")
+        for first, last, words in diag.segments(k):
+            span = f"{first:g}" if first == last else f"{first:g} to {last:g}"
+            print(f"  {span}: {words}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -235,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rtol", type=float, default=1e-7)
     p.add_argument("--atol", type=float, default=1e-7)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--exponents",
+        action="store_true",
+        help="largest Lyapunov exponent of the aperiodic runs (tells chaos from tori)",
+    )
     p.set_defaults(func=_cmd_diagram)
 
     for register in _extra_commands():

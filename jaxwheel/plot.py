@@ -98,17 +98,29 @@ def plot_diagram(
     component: int = 0,
     colors=("tab:blue", "tab:red", "tab:green"),
     markersize: float = 1.5,
+    kinds: bool = True,
     fig: Figure | None = None,
 ) -> Figure:
     r"""A [`jaxwheel.BifurcationDiagram`][] as in the paper's Fig. 2: the section
     points' `component` (default $x_1 = y$) against the swept parameter, one colour
     per sweep direction (up, down, independent).
 
+    With `kinds` and a classified diagram, a strip under the axes shows the attractor
+    type of each run (first initial state), one row per direction: stationary,
+    period-1, period-$k > 1$, quasi-periodic, chaotic, undecided; asymmetric
+    attractors (one of a mirror pair) hatched.
+
     **Returns:** the figure.
     """
     if fig is None:
         fig = Figure(figsize=(8.0, 4.5), layout="constrained")
-    ax = fig.subplots()
+    strip = kinds and getattr(diag, "classification", None) is not None
+    if strip:
+        ax, ax_kind = fig.subplots(
+            2, 1, sharex=True, height_ratios=(12, len(diag.directions))
+        )
+    else:
+        ax = fig.subplots()
     values = np.asarray(diag.values)
     points = np.asarray(diag.points)[..., component]  # (ndir, nval, nic, nsample)
     names = {"up": "sweep up", "down": "sweep down", "independent": "independent"}
@@ -127,12 +139,89 @@ def plot_diagram(
             label=names[direction],
         )
     unit = " [m/s]" if diag.parameter == "speed" else ""
-    ax.set_xlabel(f"{diag.parameter}{unit}")
     ax.set_ylabel(_SECTION_LABELS[component])
     ax.set_title(r"Poincare section $\{\dot y = 0,\ y \geq 0\}$")
     ax.legend(markerscale=6, loc="upper left")
     ax.grid(alpha=0.3)
+    if strip:
+        _kind_strip(ax_kind, diag, names)
+        ax_kind.set_xlabel(f"{diag.parameter}{unit}")
+    else:
+        ax.set_xlabel(f"{diag.parameter}{unit}")
     return fig
+
+
+_KIND_COLORS = {
+    "stationary": "0.75",
+    "period-1": "tab:green",
+    "period-k": "tab:orange",
+    "quasi-periodic": "tab:blue",
+    "chaotic": "tab:red",
+    "undecided": "white",
+}
+
+
+def _kind_strip(ax: Axes, diag, names) -> None:
+    from matplotlib.patches import Patch
+
+    from ._classify import AttractorKind, Symmetry
+
+    c = diag.classification
+    kind = np.asarray(c.kind)[:, :, 0]
+    period = np.asarray(c.period)[:, :, 0]
+    asym = np.asarray(c.symmetry)[:, :, 0] == Symmetry.ASYMMETRIC
+    values = np.asarray(diag.values)
+    mid = 0.5 * (values[1:] + values[:-1])
+    edges = np.concatenate(
+        [
+            [values[0] - (mid[0] - values[0]) if len(mid) else values[0] - 0.5],
+            mid,
+            [values[-1] + (values[-1] - mid[-1]) if len(mid) else values[-1] + 0.5],
+        ]
+    )
+    label = {
+        AttractorKind.STATIONARY: "stationary",
+        AttractorKind.QUASIPERIODIC: "quasi-periodic",
+        AttractorKind.CHAOTIC: "chaotic",
+        AttractorKind.UNDECIDED: "undecided",
+    }
+    for d in range(kind.shape[0]):
+        for v in range(kind.shape[1]):
+            k = AttractorKind(int(kind[d, v]))
+            if k == AttractorKind.PERIODIC:
+                name = "period-1" if period[d, v] == 1 else "period-k"
+            else:
+                name = label[k]
+            ax.axvspan(
+                edges[v],
+                edges[v + 1],
+                ymin=1 - (d + 1) / kind.shape[0],
+                ymax=1 - d / kind.shape[0],
+                facecolor=_KIND_COLORS[name],
+                edgecolor="none",
+                hatch="////" if asym[d, v] else None,
+            )
+    ax.set_yticks(
+        (kind.shape[0] - 0.5 - np.arange(kind.shape[0])) / kind.shape[0],
+        [names[d] for d in diag.directions],
+        fontsize="small",
+    )
+    ax.set_ylim(0, 1)
+    handles = [
+        Patch(facecolor=col, edgecolor="0.5", label=n)
+        for n, col in _KIND_COLORS.items()
+    ]
+    handles.append(
+        Patch(facecolor="white", edgecolor="0.5", hatch="////", label="asymmetric")
+    )
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.9),
+        ncol=len(handles),
+        fontsize="x-small",
+        frameon=False,
+    )
 
 
 _SECTION_LABELS = (

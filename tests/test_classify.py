@@ -121,6 +121,27 @@ def test_lorenz_is_chaotic_with_confidence():
     assert "chaotic" in c.describe() and "standard errors" in c.describe()
 
 
+def test_geometric_decay_to_zero_is_stationary_decay_to_a_cycle_is_not():
+    # The wheelset below the critical speed: section amplitudes shrink by a constant
+    # factor per return (0.962 measured at 40 m/s) and never reach zero in finite
+    # time. Aitken's extrapolation of a geometric sequence is exactly its limit, 0.
+    n = np.arange(12)
+    decay = np.zeros((12, 4))
+    decay[:, 0] = 1e-3 * 0.962**n
+    to_cycle = decay.copy()
+    to_cycle[:, 0] = 0.02 + 1e-3 * 0.9**n  # limit 0.02: a cycle, not the origin
+    growing = decay[::-1].copy()
+    c = classify_points(
+        np.stack([decay, to_cycle, growing]),
+        rtol=1e-6,
+        atol=1e-12,
+        amplitude_component=0,
+    )
+    kind = np.asarray(c.kind)
+    assert kind[0] == jw.AttractorKind.STATIONARY
+    assert np.all(kind[1:] != jw.AttractorKind.STATIONARY)
+
+
 def test_mirror_symmetry_of_point_sets():
     points = torus_section()
     # the same curve at other phases: symmetric; a displaced curve: not

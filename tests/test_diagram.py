@@ -41,6 +41,103 @@ def test_sweeps_reproduce_reference_states(small_diagram):
     assert np.all(np.abs(y40[np.isfinite(y40)]) < 2e-3)
 
 
+def test_classification_is_stored_with_the_diagram(small_diagram, tmp_path):
+    # MODEL.md: stationary (stuck) at 40 m/s, a symmetric period-1 cycle at 50 m/s;
+    # the run from x0 and the one from its mirror -x0 are told apart as mirror runs
+    c = small_diagram.classification
+    kind, period = np.asarray(c.kind), np.asarray(c.period)
+    assert np.all(kind[:, 0] == jw.AttractorKind.STATIONARY)
+    assert np.all(kind[:, 1] == jw.AttractorKind.PERIODIC)
+    assert np.all(period[:, 1] == 1)
+    assert np.all(np.asarray(c.symmetry)[:, 1] == jw.Symmetry.SYMMETRIC)
+    assert small_diagram.segments(0) == [
+        (40.0, 40.0, "stationary"),
+        (50.0, 50.0, "symmetric period-1"),
+    ]
+    path = tmp_path / "d.nc"
+    small_diagram.save(path)
+    back = jw.BifurcationDiagram.load(path)
+    for name in ("kind", "period", "symmetry", "num_clusters", "mirror_distance"):
+        np.testing.assert_array_equal(
+            getattr(back.classification, name), getattr(c, name)
+        )
+    assert "0 stationary" in small_diagram.to_xarray().attrs["kind_codes"]
+
+
+def _synthetic(points, x0, final_states, value):
+    """A one-value, one-direction diagram with the given section points per ic."""
+    nic = len(x0)
+    return jw.BifurcationDiagram(
+        values=np.array([value]),
+        points=np.asarray(points)[None, None],
+        num_points=np.full((1, 1, nic), points.shape[1]),
+        final_states=np.asarray(final_states)[None, None],
+        result=np.zeros((1, 1, nic), int),
+        final_times=np.zeros((1, 1, nic)),
+        x0=np.asarray(x0),
+        base=P.replace(speed=value),
+        directions=("independent",),
+        parameter="speed",
+        transient=0.0,
+        rtol=1e-7,
+        atol=1e-7,
+    )
+
+
+def test_classify_diagram_mirror_pairs_and_exponents(tmp_path, monkeypatch):
+    # Period-3 points (3 distinct points repeated) and their mirror run on another
+    # set: an asymmetric period-3 pair. Unordered scatter: neither periodic nor on a
+    # closed curve, so the largest exponent of those runs is computed, from their
+    # final states; it must be the exponent of that lane's state and value.
+    rng = np.random.default_rng(0)
+    three = np.array(
+        [[0.02, 0, 0.001, -0.4], [0.025, 0, 0.002, -0.5], [0.03, 0, 0.0, -0.3]]
+    )
+    a = np.tile(three, (4, 1))
+    b = a.copy()
+    b[:, 0] += 0.003
+    scatter = [
+        np.column_stack(
+            [
+                0.02 + 0.005 * rng.random(12),
+                np.zeros(12),
+                0.003 * rng.random(12),
+                -0.4 - 0.1 * rng.random(12),
+            ]
+        )
+        for _ in range(2)
+    ]
+    cycle = [0.0223797, 0.0, 0.00264452, -0.461615]  # MODEL.md, V = 50
+    finals = [cycle, cycle, cycle, [0.01, 0.0, 0.0, 0.0]]
+    x0 = [[0.01, 0, 0, 0], [-0.01, 0, 0, 0], [0.0, 0, 0, 0], [0.0, 0, 0, 0]]
+    diag = _synthetic(np.stack([a, b, *scatter]), x0, finals, 50.0)
+    plain = jw.classify_diagram(diag, progress=False).classification
+    np.testing.assert_array_equal(np.asarray(plain.kind)[0, 0], [1, 1, 4, 4])
+    np.testing.assert_array_equal(np.asarray(plain.period)[0, 0], [3, 3, 0, 0])
+    # the origin has no mirror run: UNKNOWN
+    np.testing.assert_array_equal(np.asarray(plain.symmetry)[0, 0], [2, 2, 0, 0])
+    assert np.all(np.isnan(np.asarray(plain.largest_exponent)))
+    kwargs = dict(
+        exponents=True, exponent_time=5.0, progress=False, checkpoint=tmp_path
+    )
+    full = jw.classify_diagram(diag, **kwargs).classification
+    lam = np.asarray(full.largest_exponent)[0, 0]
+    assert np.all(np.isnan(lam[:2]))  # periodic: no exponent needed
+    direct = jw.lyapunov_spectrum(
+        P.replace(speed=50.0), np.array(finals[2:]), time=5.0, num_exponents=1
+    )
+    # the same lanes in another batch: equal to the integration noise
+    np.testing.assert_allclose(lam[2:], np.asarray(direct.exponents)[:, 0], rtol=1e-6)
+    assert np.all(np.asarray(full.kind)[0, 0, 2:] == jw.AttractorKind.UNDECIDED)
+
+    def no_recompute(*args, **kw):
+        raise AssertionError("a checkpointed chunk was recomputed")
+
+    monkeypatch.setattr(diagram_module, "lyapunov_spectrum", no_recompute)
+    again = jw.classify_diagram(diag, **kwargs).classification
+    np.testing.assert_array_equal(again.largest_exponent, full.largest_exponent)
+
+
 def test_independent_equals_poincare():
     d = jw.diagram(P, [47.0, 55.0], directions=("independent",), **SMALL)
     for i, v in enumerate((47.0, 55.0)):
