@@ -12,7 +12,8 @@ of its mirror orbit, and its largest Lyapunov exponent where they are known) dec
   on an invariant closed curve: the map $p_i \mapsto p_{i+1}$ preserves their cyclic
   order around the curve, as a circle homeomorphism does (the points are ordered by
   their angle about the centroid in their principal plane, so the curve must be
-  star-shaped there);
+  star-shaped there), and no component drifts (strictly monotone over all the points,
+  as on a transient still spiralling in or out, which a closed curve cannot be);
 - **chaotic**: not periodic, and $\lambda_1 > \lambda_0 + z\,\sigma_{\lambda_1}$, with
   $\sigma$ the standard error of the estimate (batch means) and $z$ the confidence
   (3 by default, about 99.9 % one-sided for a normal error);
@@ -218,6 +219,15 @@ def _mirror_distance(points, valid, mirror, mirror_valid, tol, quantile):
     return jnp.maximum(forth, back) / (_SPACINGS * spacing + 1.0)
 
 
+def _drifts(points, valid, tol):
+    """Some component strictly monotone, by more than `tol`, over all valid points."""
+    pairs = (valid[..., 1:] & valid[..., :-1])[..., None]
+    step = points[..., 1:, :] - points[..., :-1, :]
+    up = jnp.all(jnp.where(pairs, step > tol[..., None, :], True), axis=-2)
+    down = jnp.all(jnp.where(pairs, step < -tol[..., None, :], True), axis=-2)
+    return jnp.any(up | down, axis=-1) & (jnp.sum(valid, axis=-1) >= 3)
+
+
 def _decays_to_zero(amp, valid, tol, fraction):
     """Amplitudes falling by more than `tol` at every return, whose Aitken limit of
     the last three is below `fraction` of the last (NaN-padded at the end)."""
@@ -375,7 +385,7 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
     has_lam = jnp.isfinite(lam)
     chaotic = has_lam & (lam > margin)
     near_zero = ~has_lam | (jnp.abs(lam) <= margin)
-    curve = violations <= o.curve_tol
+    curve = (violations <= o.curve_tol) & ~_drifts(safe, valid, tol)
     kind = jnp.select(
         [stationary, period > 0, chaotic, near_zero & curve],
         [

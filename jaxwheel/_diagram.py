@@ -267,10 +267,15 @@ def _section_run(base, parameter, values, x, run: _Run):
 
 
 @eqx.filter_jit
-def _sweep_chunk(base, values, x_start, run: _Run):
-    """`values`: (nsteps, nlanes) parameter of each lane at each step of the scan."""
+def _sweep_chunk(base, values, x_start, partner, run: _Run):
+    """`values`: (nsteps, nlanes) parameter of each lane at each step of the scan.
+    `partner[i]`: the lane lane `i` mirrors (`i` itself if none): each step starts
+    it from the mirror image of its partner's state, so it stays the partner's
+    mirror orbit through the whole sweep."""
+    mirrored = (partner != jnp.arange(partner.shape[0]))[:, None]
 
     def step(x, v):
+        x = jnp.where(mirrored, -x[partner], x)
         out = _section_run(base, run.parameter, v, x, run)
         return out[2], out
 
@@ -339,7 +344,12 @@ def diagram(
         `WheelsetParams` field: speed, conicity, static_friction, ...).
     - `values`: the grid (sorted increasing here).
     - `x0`: initial states, shape `(nic, 4)`; with `mirror` their mirrors $-x_0$ are
-        added (the model is mirror-symmetric, so asymmetric attractors come in pairs).
+        added (the model is mirror-symmetric, so asymmetric attractors come in
+        pairs). In a sweep each mirror run starts every grid value from the mirror
+        image of its partner's state, so it *is* the partner's mirror orbit (both
+        members of a pair are drawn, and the classification can tell a symmetric
+        attractor from a pair; a mirror run continued from its own state would
+        start at another phase and could land on the same member).
     - `directions`: any of `"up"`, `"down"` (continuation sweeps: each value starts
         from the last state of the previous one) and `"independent"` (every value
         from `x0`).
@@ -432,6 +442,11 @@ def diagram(
         nlanes = grid.shape[1]
         padded = _pad_lanes(nlanes)
         take = np.minimum(np.arange(padded), nlanes - 1)
+        own = np.arange(nic)
+        if mirror:  # the second half of x0 mirrors the first
+            own[nic // 2 :] -= nic // 2
+        partner = np.concatenate([own + k * nic for k in range(len(sweeps))])
+        partner = jnp.asarray(partner[take])  # lane indices are < nlanes <= padded
         x = np.tile(x0, (len(sweeps), 1))
         pieces = []
         for index, start in enumerate(chunks):
@@ -446,7 +461,7 @@ def diagram(
                 v_in, x_in = _shard_lanes(
                     (jnp.asarray(vals), 1), (jnp.asarray(x[take]), 0)
                 )
-                res = _sweep_chunk(base, v_in, x_in, run)
+                res = _sweep_chunk(base, v_in, x_in, partner, run)
                 res = [np.asarray(a)[: stop - start, :nlanes] for a in res]
                 saved = store.save("sweep", index, res)
             pieces.append(saved)
@@ -678,6 +693,7 @@ def _config(base, values, x0, directions, run: _Run) -> dict:
         "rtol": run.rtol,
         "atol": run.atol,
         "solver": repr(run.solver),
+        "mirror_runs": "restart from the partner's mirror image",
         "params": {n: np.asarray(getattr(base, n)).tolist() for n in field_names()},
     }
 

@@ -39,6 +39,26 @@ def test_sweeps_reproduce_reference_states(small_diagram):
     assert np.all(np.asarray(modes) == 0)
     y40 = np.asarray(d.points[:, 0, ..., 0])
     assert np.all(np.abs(y40[np.isfinite(y40)]) < 2e-3)
+    # the mirror run restarts each value from the mirror image of its partner's
+    # state, so it stays the partner's mirror orbit: on the way down, its run at
+    # 40 m/s is the one from -(partner's final state at 50 m/s), not from its own
+    # final state there (another phase of the cycle)
+    down = d.directions.index("down")
+    ends50 = np.asarray(d.final_states[down, 1])
+    assert np.max(np.abs(ends50[1] + ends50[0])) > 1e-3  # they do differ
+    sec = jw.poincare(
+        P.replace(speed=40.0),
+        np.stack([-ends50[0], ends50[1]]),
+        transient=30.0,
+        n_points=4,
+        t_max=30.0 + 10.0 + 4.0,
+        rtol=1e-10,
+        atol=1e-10,
+        throw=False,
+    )
+    got = np.asarray(d.points[down, 0, 1])
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, np.asarray(sec.points[0]), atol=1e-8)
 
 
 def test_classification_is_stored_with_the_diagram(small_diagram, tmp_path):
