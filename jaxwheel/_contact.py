@@ -17,6 +17,20 @@ def creepages(x: State, params: WheelsetParams) -> tuple[Scalar, Scalar]:
       \xi_y = \frac{\dot y}{V} - \psi$$
 
     (MODEL.md: the extracted paper lost the $a\dot\psi/V$ term.)
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** `(xi_x, xi_y)`, each of shape `x.shape[:-1]`.
+
+    **Example:**
+
+    ```python
+    xi_x, xi_y = jw.creepages(jnp.array([0.001, 0.0, 1e-4, 0.0]), jw.WheelsetParams())
+    # xi_x = lambda y / r0 = 3.28e-4, xi_y = -psi = -1e-4
+    ```
     """
     c = _coefficients(params)
     return _creepage_parts(x[..., 0], x[..., 1], x[..., 2], x[..., 3], c)
@@ -49,14 +63,49 @@ def creep_force_ratio(xi_x: Array, xi_y: Array, params: WheelsetParams) -> Scala
     The limit at $\xi_R \to 0$ is $C$. The square root is guarded so that the value and
     all derivatives are finite (no NaN) at $\xi_R = 0$; the law itself has a cone there
     (the $u/3$ term), so second derivatives jump across it.
+
+    **Arguments:**
+
+    - `xi_x`, `xi_y`: longitudinal and lateral creepages (broadcast together).
+    - `params`: a [`jaxwheel.WheelsetParams`][] (uses $C$, $\mu N$, $\Phi$, $\Psi$).
+
+    **Returns:** $F_R/\xi_R$ [N], the broadcast shape of `xi_x` and `xi_y`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    jw.creep_force_ratio(0.0, 0.0, p)  # = p.creep_constant
+    jax.grad(jw.creep_force_ratio)(0.0, 0.0, p)  # finite (no NaN) at zero creepage
+    ```
     """
     c = _coefficients(params)
     return _ratio_scaled(xi_x * c.inv_phi, xi_y * c.inv_psi, c)
 
 
 def resultant_creep_force(xi_x: Array, xi_y: Array, params: WheelsetParams) -> Scalar:
-    r"""$F_R = \mu N (u - u^2/3 + u^3/27)$ for $u < 3$, $\mu N$ beyond (for tests and
-    plots; the dynamics use [`jaxwheel.creep_force_ratio`][])."""
+    r"""The resultant creep force of the Vermeulen-Johnson law (for tests and plots;
+    the dynamics use [`jaxwheel.creep_force_ratio`][]).
+
+    $$F_R = \mu N\left(u - \frac{u^2}{3} + \frac{u^3}{27}\right)\ (u < 3),\qquad
+      F_R = \mu N\ (u \ge 3),$$
+
+    with $u = C\xi_R/(\mu N)$, $\xi_R = \sqrt{(\xi_x/\Phi)^2 + (\xi_y/\Psi)^2}$.
+
+    **Arguments:**
+
+    - `xi_x`, `xi_y`: longitudinal and lateral creepages (broadcast together).
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $F_R$ [N], the broadcast shape of `xi_x` and `xi_y`.
+
+    **Example:**
+
+    ```python
+    xi = jnp.linspace(0.0, 0.01, 101)
+    f_r = jw.resultant_creep_force(xi, 0.0, jw.WheelsetParams())  # saturates at mu N
+    ```
+    """
     c = _coefficients(params)
     sx, sy = xi_x * c.inv_phi, xi_y * c.inv_psi
     s = sx * sx + sy * sy
@@ -81,6 +130,21 @@ def creep_forces(x: State, params: WheelsetParams) -> tuple[Scalar, Scalar]:
     $$F_x = \frac{\xi_x}{\Phi}\frac{F_R}{\xi_R},\qquad
       F_y = \frac{\xi_y}{\Psi}\frac{F_R}{\xi_R}$$
 
-    For small creepage $F_x \approx C\xi_x/\Phi$, $F_y \approx C\xi_y/\Psi$.
+    For small creepage $F_x \approx C\xi_x/\Phi$, $F_y \approx C\xi_y/\Psi$. The
+    creepages are those of [`jaxwheel.creepages`][].
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** `(F_x, F_y)` [N], each of shape `x.shape[:-1]`.
+
+    **Example:**
+
+    ```python
+    fx, fy = jw.creep_forces(jnp.array([0.0, 0.0, 1e-5, 0.0]), jw.WheelsetParams())
+    # fx = 0, fy ~ -C 1e-5 / Psi (1 - u/3) = -120.5 N
+    ```
     """
     return creep_forces_parts(x[..., 0], x[..., 1], x[..., 2], x[..., 3], params)

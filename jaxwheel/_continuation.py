@@ -27,7 +27,19 @@ Lens = Callable[[PyTree], Array]
 
 
 class SpecialPoint(enum.IntEnum):
-    """Kind of a special point of a [`jaxwheel.Branch`][] (`NONE` pads the arrays)."""
+    r"""Kind of a special point of a [`jaxwheel.Branch`][] (`NONE` pads the arrays).
+
+    `FOLD`: $f_x$ singular and $\mu$ extremal along the branch; `HOPF`: a simple
+    pair $\pm i\omega$ of eigenvalues of $f_x$.
+
+    **Example:**
+
+    ```python
+    branch = jw.boundary_branch(jw.WheelsetParams(speed=30.0),
+                                parameter_bounds=(30.0, 60.0))
+    hopf = branch.special_kind == jw.SpecialPoint.HOPF
+    ```
+    """
 
     NONE = 0
     FOLD = 1
@@ -35,7 +47,16 @@ class SpecialPoint(enum.IntEnum):
 
 
 class ContinuationStop(eqx.Enumeration):
-    """Why a continuation run stopped."""
+    """Why a continuation run stopped (`Branch.stop`).
+
+    **Example:**
+
+    ```python
+    branch = jw.boundary_branch(jw.WheelsetParams(speed=30.0),
+                                parameter_bounds=(30.0, 60.0))
+    bool(branch.stop == jw.ContinuationStop.parameter_bound)  # True
+    ```
+    """
 
     max_points = "The branch reached `max_points` points."
     parameter_bound = "The parameter reached a bound of the run."
@@ -51,7 +72,10 @@ def _as_float(x):
 
 
 class AbstractContinuationAlgorithm(eqx.Module):
-    """Base class of the continuation algorithms (the method, not the run options)."""
+    """Base class of the continuation algorithms (the method, not the run options,
+    which are arguments of [`jaxwheel.continuation`][]). The one implementation is
+    [`jaxwheel.PseudoArclength`][]; it has no fields or methods of its own.
+    """
 
 
 class PseudoArclength(AbstractContinuationAlgorithm):
@@ -89,6 +113,14 @@ class PseudoArclength(AbstractContinuationAlgorithm):
     Reference: H. B. Keller, *Numerical solution of bifurcation and nonlinear
     eigenvalue problems* (1977); the algorithm/options split follows BifurcationKit's
     `PALC` and `ContinuationPar`.
+
+    **Example:**
+
+    ```python
+    algorithm = jw.PseudoArclength(ds=0.05, ds_max=0.5, theta=0.5)
+    branch = jw.boundary_branch(jw.WheelsetParams(speed=30.0), algorithm=algorithm,
+                                parameter_bounds=(30.0, 60.0))
+    ```
     """
 
     # Array leaves, so that new step sizes do not recompile the loop.
@@ -149,6 +181,16 @@ class Branch(eqx.Module):
       `index + 1`.
     - `num_special`: number of special points found.
     - `stop`: a `ContinuationStop` item, why the run ended.
+
+    **Example:**
+
+    ```python
+    import numpy as np
+    n = int(branch.num_points)  # branch = jw.continuation(...) or jw.boundary_branch
+    mu, x, stable = branch.parameter[:n], branch.states[:n], branch.stable[:n]
+    k = int(branch.num_special)
+    np.asarray(branch.special_parameter[:k]), np.asarray(branch.special_kind[:k])
+    ```
     """
 
     parameter: Float[Array, " max_points"]
@@ -178,6 +220,19 @@ def hopf_test_function(eigenvalues: Complex[Array, " n"]) -> Float[Array, ""]:
 
     Reference: Govaerts, *Numerical Methods for Bifurcations of Dynamical Equilibria*
     (SIAM 2000), ch. 4; Kuznetsov, *Elements of Applied Bifurcation Theory*, 10.2.
+
+    **Arguments:**
+
+    - `eigenvalues`: eigenvalues of a Jacobian, complex array of shape `(..., n)`.
+
+    **Returns:** $\tau_H$, real array of shape `(...)`, in $[-1, 1]$.
+
+    **Example:**
+
+    ```python
+    jac_plus, _ = jw.boundary_jacobians(jw.WheelsetParams(speed=40.0))
+    jw.hopf_test_function(jnp.linalg.eigvals(jac_plus))  # > 0: stable focus
+    ```
     """
     n = eigenvalues.shape[-1]
     if n < 2:
@@ -635,7 +690,7 @@ def continuation(
     The whole run is one `jax.lax.while_loop` inside `equinox.filter_jit`: it compiles
     once per (`f`, `algorithm`, shapes, options), and not again for new values of
     `x0`, `params` or `parameter_bounds`, nor for another lens `where` (it enters as
-    data, [`jaxwheel.lens_mask`][]); pass the same `f` object (not a fresh lambda) to
+    data, a boolean mask pytree); pass the same `f` object (not a fresh lambda) to
     reuse the compilation.
 
     **Arguments:**

@@ -72,6 +72,14 @@ class CriticalSpeed(eqx.Module):
         the hunting cycle appeared on the way down (NaN if none did).
     - `approach_speed`, `approach_point`: a stable cycle of the branch just above the
         fold (section coordinates), a warm start for nearby parameters (`start=`).
+
+    **Example:**
+
+    ```python
+    cs = jw.critical_speed(jw.WheelsetParams())
+    cs.speed - cs.hopf_speed  # the cycle branch folds 0.066 m/s above V_H
+    cs2 = jw.critical_speed(jw.WheelsetParams(conicity=0.16), start=cs)  # warm start
+    ```
     """
 
     speed: Float[Array, ""]

@@ -373,7 +373,9 @@ def diagram(
     ```python
     import jax.numpy as jnp, jaxwheel as jw
     diag = jw.diagram(jw.WheelsetParams(), jnp.linspace(35.0, 65.0, 121))
-    diag.save("diagram.nc"); jw.plot.diagram(diag)
+    diag.save("diagram.nc")
+    from jaxwheel.plot import plot_diagram
+    plot_diagram(diag).savefig("diagram.png")
     ```
     """
     if parameter not in field_names():

@@ -28,6 +28,20 @@ def boundary_yaw(
     Requires $F_s < 2\mu N$ (the saturated lateral force), else no such point exists.
 
     Default parameters: $\psi^* = 5.05937\times10^{-5}$ rad.
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][] (vmap for a batch).
+    - `rtol`, `atol`: tolerances of the Newton solve (in the scaled unknown).
+
+    **Returns:** $\psi^*$ [rad], a scalar.
+
+    **Example:**
+
+    ```python
+    jw.boundary_yaw(jw.WheelsetParams())  # 5.05937e-5
+    jax.grad(lambda fs: jw.boundary_yaw(jw.WheelsetParams(static_friction=fs)))(1200.0)
+    ```
     """
     params = check_params(params)
     fs = params.static_friction
@@ -55,7 +69,23 @@ def boundary_equilibria(params: WheelsetParams) -> tuple[State, State]:
     r"""The boundary equilibria $(0, 0, +\psi^*, 0)$ of $f_+$ and $(0, 0, -\psi^*, 0)$
     of $f_-$, both on $\Sigma$.
 
-    **Returns:** `(x_plus, x_minus)`.
+    $$x_\pm = (0, 0, \pm\psi^*, 0),\qquad f_\pm(x_\pm) = 0,$$
+
+    with $\psi^*$ from [`jaxwheel.boundary_yaw`][].
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** `(x_plus, x_minus)`, two states of shape `(4,)`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    x_plus, x_minus = jw.boundary_equilibria(p)
+    jw.f_plus(0.0, x_plus, p)  # ~ 0
+    ```
     """
     psi = boundary_yaw(params)
     zero = jnp.zeros_like(psi)
@@ -65,6 +95,20 @@ def boundary_equilibria(params: WheelsetParams) -> tuple[State, State]:
 
 def stuck_set(params: WheelsetParams) -> tuple[Scalar, Scalar]:
     r"""The yaw interval $[-\psi^*, \psi^*]$ of the stuck stationary set
-    $\{y = \dot y = \dot\psi = 0,\ |2F_y(-\psi)| \le F_s\}$."""
+
+    $$\{y = \dot y = \dot\psi = 0,\ |2F_y(\xi_x = 0, \xi_y = -\psi)| \le F_s\}.$$
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** `(psi_min, psi_max)` $= (-\psi^*, \psi^*)$ [rad].
+
+    **Example:**
+
+    ```python
+    lo, hi = jw.stuck_set(jw.WheelsetParams())  # (-5.05937e-5, 5.05937e-5)
+    ```
+    """
     psi = boundary_yaw(params)
     return -psi, psi

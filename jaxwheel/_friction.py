@@ -24,6 +24,21 @@ def friction_magnitude(ydot: ArrayLike, params: WheelsetParams) -> Scalar:
     $F_k$ = `kinetic_friction` (the limit for $|\dot y| \to \infty$). The force
     acting on the wheelset is $-\operatorname{sign}(\dot y) F_\mu(\dot y)$; the sign is
     handled by the mode of the Filippov system, never by `sign()` in a smooth solver.
+
+    **Arguments:**
+
+    - `ydot`: the sliding velocity $\dot y$ [m/s], any shape.
+    - `params`: a [`jaxwheel.WheelsetParams`][] (uses $F_s$, $F_k$, $\alpha$).
+
+    **Returns:** $F_\mu(\dot y)$ [N], the shape of `ydot`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    jw.friction_magnitude(0.0, p)  # F_s = 1200 N
+    jw.friction_magnitude(jnp.linspace(-0.2, 0.2, 81), p)  # falls towards F_k = 1000 N
+    ```
     """
     c = _coefficients(params)
     s = sech(c.alpha * ydot)

@@ -64,7 +64,16 @@ def side_field(side: int) -> Callable:
 
 
 class HopfResult(eqx.Enumeration):
-    """Outcome of a Hopf location."""
+    """Outcome of a Hopf location (the `result` of [`jaxwheel.BoundaryHopf`][],
+    [`jaxwheel.HopfPoint`][] and [`jaxwheel.HopfSweep`][]).
+
+    **Example:**
+
+    ```python
+    sweep = jw.hopf_sweep(jw.WheelsetParams(), jnp.linspace(0.05, 0.4, 8))
+    ok = sweep.result == jw.HopfResult.successful  # per conicity
+    ```
+    """
 
     successful = ""
     no_sign_change = "The Hopf test function has no sign change in the search interval."
@@ -74,7 +83,24 @@ class HopfResult(eqx.Enumeration):
 def critical_eigenvalue(eigenvalues: Complex[Array, "... n"]) -> Complex[Array, "..."]:
     r"""The critical eigenvalue $\alpha + i\omega$: among those with
     $\operatorname{Im} > 0$, the one with the largest real part (NaN if all are
-    real)."""
+    real).
+
+    $$\lambda_c = \operatorname*{arg\,max}_{\lambda:\ \operatorname{Im}\lambda > 0}
+      \operatorname{Re}\lambda$$
+
+    **Arguments:**
+
+    - `eigenvalues`: complex array, shape `(..., n)`.
+
+    **Returns:** complex array of shape `(...)`.
+
+    **Example:**
+
+    ```python
+    jac_plus, _ = jw.boundary_jacobians(jw.WheelsetParams())
+    jw.critical_eigenvalue(jnp.linalg.eigvals(jac_plus))  # alpha + i omega of f_+
+    ```
+    """
     complex_ = eigenvalues.imag > 0
     k = jnp.argmax(jnp.where(complex_, eigenvalues.real, -jnp.inf), axis=-1)
     lam = jnp.take_along_axis(eigenvalues, k[..., None], axis=-1)[..., 0]
@@ -116,7 +142,27 @@ def _jacobians_at(x_plus, x_minus, params):
 def boundary_jacobians(
     params: WheelsetParams,
 ) -> tuple[Float[Array, "4 4"], Float[Array, "4 4"]]:
-    r"""$\partial f_+/\partial x$ at $x_+$ and $\partial f_-/\partial x$ at $x_-$."""
+    r"""The Jacobians of the side fields at their boundary equilibria.
+
+    $$J_\pm = \frac{\partial f_\pm}{\partial x}(x_\pm),\qquad
+      x_\pm = (0, 0, \pm\psi^*, 0)$$
+
+    ($\psi^*$ in closed form from the cubic creep law; equal to
+    [`jaxwheel.boundary_yaw`][]). `params` is not validated here.
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** `(J_plus, J_minus)`, each of shape `(4, 4)`.
+
+    **Example:**
+
+    ```python
+    j_plus, j_minus = jw.boundary_jacobians(jw.WheelsetParams(speed=44.0))
+    jnp.linalg.eigvals(j_plus)  # equal to those of j_minus (mirror symmetry)
+    ```
+    """
     return _jacobians_at(*_boundary_equilibria(params), params)
 
 
@@ -124,7 +170,25 @@ def boundary_hopf_function(params: WheelsetParams) -> Float[Array, ""]:
     r"""$B = \alpha_+/\omega_+ + \alpha_-/\omega_-$ at the boundary equilibria
     (module docstring). $B < 0$: both boundary equilibria are linearly stable foci;
     differentiable in every parameter (through $\psi^*$ and the eigenvalues). Meant
-    for inner loops: `params` is not validated here (NaN for invalid values)."""
+    for inner loops: `params` is not validated here (NaN for invalid values).
+
+    $$B = \frac{\alpha_+}{\omega_+} + \frac{\alpha_-}{\omega_-}$$
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $B$, a scalar (NaN if a Jacobian has no complex pair).
+
+    **Example:**
+
+    ```python
+    speeds = jnp.linspace(40.0, 50.0, 11)
+    p = jw.WheelsetParams()
+    b = jax.vmap(lambda v: jw.boundary_hopf_function(p.replace(speed=v)))(speeds)
+    # changes sign at V_H = 44.3788 m/s
+    ```
+    """
     jac_plus, jac_minus = boundary_jacobians(params)
     return _critical_ratio(jac_plus) + _critical_ratio(jac_minus)
 
@@ -142,6 +206,13 @@ class BoundaryHopf(eqx.Module):
       real part.
     - `frequency`: $\omega_+$ [rad/s].
     - `result`: a [`jaxwheel.HopfResult`][].
+
+    **Example:**
+
+    ```python
+    hopf = jw.boundary_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
+    hopf.parameter, hopf.frequency  # 44.3788 m/s, 29.2733 rad/s
+    ```
     """
 
     parameter: Float[Array, ""]
@@ -160,6 +231,13 @@ class HopfPoint(eqx.Module):
     **Fields:** `parameter` (value of `where(params)`), `params` (with it set),
     `state` (the equilibrium), `eigenvalues` (of $f_x$ there, by decreasing real part),
     `frequency` ($\omega$), `result` (a [`jaxwheel.HopfResult`][]).
+
+    **Example:**
+
+    ```python
+    point = jw.friction_free_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
+    point.parameter, point.state  # 44.11195 m/s at x = 0
+    ```
     """
 
     parameter: Float[Array, ""]
@@ -285,6 +363,9 @@ def boundary_hopf(
     r"""Locate the nonsmooth Hopf point $B = 0$ (module docstring) in the parameter
     `where(params)` (the speed by default) by Newton's method (`optimistix`).
 
+    $$B(\mu_H) = \frac{\alpha_+}{\omega_+} + \frac{\alpha_-}{\omega_-} = 0,
+      \qquad \mu = \texttt{where(params)}$$
+
     The result is differentiable in every other parameter by the implicit function
     theorem (`optimistix.ImplicitAdjoint`):
     $\partial V_H/\partial\theta = -B_\theta/B_V$, exact, through $\psi^*(\theta)$ and
@@ -391,10 +472,31 @@ def smooth_hopf(
     Differentiable in the other parameters by the implicit function theorem. For the
     wheelset's friction-free field see [`jaxwheel.friction_free_hopf`][].
 
-    **Arguments:** as [`jaxwheel.boundary_hopf`][], plus `f` and `x0` (an
-    equilibrium guess, reused as Newton's start at every $\mu$).
+    **Arguments:**
+
+    - `f`: the field `f(x, params)`, smooth near the equilibrium.
+    - `x0`: an equilibrium guess, reused as Newton's start at every $\mu$.
+    - `params`: any pytree passed to `f` (other values held fixed).
+    - `where`: lens of the located parameter $\mu$ in `params`.
+    - `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw`: as
+        [`jaxwheel.boundary_hopf`][] (`solver` and `max_steps` also serve the
+        equilibrium solve).
 
     **Returns:** a [`jaxwheel.HopfPoint`][].
+
+    **Example:**
+
+    ```python
+    # the supercritical Hopf normal form, Hopf point at mu = 0
+    def f(x, p):
+        mu, r2 = p["mu"], x @ x
+        return jnp.array([mu * x[0] - x[1] - x[0] * r2, x[0] + mu * x[1] - x[1] * r2])
+
+    params = {"mu": jnp.array(-0.5)}
+    point = jw.smooth_hopf(f, jnp.zeros(2), params, lambda p: p["mu"],
+                           search=(-1.0, 1.0))
+    point.parameter, point.frequency  # 0.0, 1.0
+    ```
     """
     x0 = jnp.asarray(x0, dtype=float)
     if guess is None:
@@ -415,8 +517,23 @@ def smooth_hopf(
 
 
 def friction_free_params(params: WheelsetParams) -> WheelsetParams:
-    """`params` with both damper forces set to zero (the smooth wheelset of Knudsen,
-    Feldberg & True 1992)."""
+    r"""`params` with both damper forces set to zero (the smooth wheelset of Knudsen,
+    Feldberg & True 1992): $F_s = F_k = 0$, so $F_\mu \equiv 0$.
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** a [`jaxwheel.WheelsetParams`][] with `static_friction` and
+    `kinetic_friction` zero, everything else unchanged.
+
+    **Example:**
+
+    ```python
+    smooth = jw.friction_free_params(jw.WheelsetParams(speed=45.0))
+    jw.f_plus(0.0, jnp.array([0.001, 0.0, 0.0, 0.0]), smooth)
+    ```
+    """
     zero = jnp.zeros_like(params.static_friction)
     return eqx.tree_at(
         lambda p: (p.static_friction, p.kinetic_friction), params, (zero, zero)
@@ -437,7 +554,22 @@ def friction_free_hopf(
     law gives exactly that) and the Hopf speed is that of the linear model, 44.11195
     m/s at the defaults; $l_1$ is not defined there (second derivatives jump).
 
-    `kwargs` go to [`jaxwheel.smooth_hopf`][].
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][] (its damper forces are ignored).
+    - `where`: lens of the located parameter (default: the speed).
+    - `**kwargs`: `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw` of
+        [`jaxwheel.smooth_hopf`][].
+
+    **Returns:** a [`jaxwheel.HopfPoint`][] (`state` is $x = 0$, `params` have
+    $F_s = F_k = 0$).
+
+    **Example:**
+
+    ```python
+    point = jw.friction_free_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
+    point.parameter  # 44.11195 m/s
+    ```
     """
     x0 = jnp.zeros((4,), dtype=jnp.result_type(float))
     return smooth_hopf(field_plus, x0, friction_free_params(params), where, **kwargs)
@@ -470,7 +602,24 @@ def boundary_lyapunov_coefficient(
     $\langle q, q\rangle = 1$ in the SI state $[y, \dot y, \psi, \dot\psi]$ (m, m/s,
     rad, rad/s); the sign is normalisation-free. The damper law enters through
     $F_\mu''(0) = -(F_s - F_k)\alpha^2$, the creep law through its curvature at
-    $\xi_R = \psi^*/\Psi$. Both sides share one compilation.
+    $\xi_R = \psi^*/\Psi$. Both sides share one compilation. The value is that of
+    Kuznetsov's formula (see [`jaxwheel.first_lyapunov_coefficient`][]) for
+    $f_\pm(\cdot)$ at $x_\pm$.
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][], usually at the Hopf point.
+    - `side`: +1 ($f_+$ at $x_+$) or -1 ($f_-$ at $x_-$).
+
+    **Returns:** a [`jaxwheel.LyapunovCoefficient`][].
+
+    **Example:**
+
+    ```python
+    hopf = jw.boundary_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
+    lc = jw.boundary_lyapunov_coefficient(hopf.params)
+    jw.criticality(lc.l1)
+    ```
     """
     if side not in (1, -1):
         raise ValueError(f"side must be +1 or -1, got {side}.")
@@ -485,6 +634,13 @@ class HopfSweep(eqx.Module):
     [`jaxwheel.boundary_lyapunov_coefficient`][]), `eigenvalues` (of $f_+$'s Jacobian
     at $V_H$), all NaN where no Hopf point was found, and `result` (a
     [`jaxwheel.HopfResult`][] per value).
+
+    **Example:**
+
+    ```python
+    sweep = jw.conicity_study(jw.WheelsetParams(), jnp.linspace(0.02, 0.5, 25))
+    jw.sign_changes(sweep.value, sweep.l1)  # where l1 changes sign (if anywhere)
+    ```
     """
 
     value: Float[Array, " k"]
@@ -543,7 +699,27 @@ def hopf_sweep(
     Each lane searches `search` (m/s) for the sign change of $B$ and polishes it with
     Newton; failed lanes are NaN with their `result` set (no exception).
 
+    For each value $c_k$: $V_H(c_k)$ solves $B(V, c_k) = 0$ (see
+    [`jaxwheel.boundary_hopf_function`][]) and $l_1(c_k)$ is that of $f_+$ at $x_+$
+    there.
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][] (the other values).
+    - `values`: 1-D array of values of the swept parameter.
+    - `where`: lens of the swept parameter (default: the conicity).
+    - `search`: the speed interval searched for $B = 0$ [m/s].
+    - `num_search`, `solver`, `max_steps`: as [`jaxwheel.boundary_hopf`][].
+
     **Returns:** a [`jaxwheel.HopfSweep`][].
+
+    **Example:**
+
+    ```python
+    fs = jnp.linspace(400.0, 2000.0, 9)
+    sweep = jw.hopf_sweep(jw.WheelsetParams(), fs, lambda p: p.static_friction)
+    sweep.speed, sweep.l1
+    ```
     """
     values = jnp.asarray(values, dtype=float)
     if values.ndim != 1:
@@ -559,13 +735,50 @@ def conicity_study(
 ) -> HopfSweep:
     r"""[`jaxwheel.hopf_sweep`][] in the conicity $\lambda$ (Fig. 23/24 of Zhang, True
     & Dai 2018): $V_H(\lambda)$ and $l_1(\lambda)$. $V_H$ falls roughly as
-    $\lambda^{-1/2}$ (123.72 m/s at 0.02, 24.262 m/s at 0.5)."""
+    $\lambda^{-1/2}$ (123.72 m/s at 0.02, 24.262 m/s at 0.5).
+
+    $$V_H(\lambda):\ B(V_H, \lambda) = 0$$
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][] (its conicity is replaced).
+    - `conicities`: 1-D array of conicities $\lambda$.
+    - `**kwargs`: `search`, `num_search`, `solver`, `max_steps` of
+        [`jaxwheel.hopf_sweep`][].
+
+    **Returns:** a [`jaxwheel.HopfSweep`][] (`value` = the conicities).
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    sweep = jw.conicity_study(jw.WheelsetParams(), jnp.linspace(0.02, 0.5, 49))
+    fig = jaxwheel.plot.plot_conicity_study(sweep)
+    ```
+    """
     return hopf_sweep(params, conicities, _conicity, **kwargs)
 
 
 def sign_changes(values: ArrayLike, signal: ArrayLike) -> np.ndarray:
-    """Where `signal` changes sign along `values` (concrete arrays; linear
-    interpolation between neighbours, NaN entries skipped)."""
+    r"""Where `signal` changes sign along `values` (concrete arrays; linear
+    interpolation between neighbours, NaN entries skipped).
+
+    $$v^* = v_i - s_i\frac{v_{i+1} - v_i}{s_{i+1} - s_i}\quad\text{for each } i
+      \text{ with } s_i s_{i+1} < 0$$
+
+    **Arguments:**
+
+    - `values`: 1-D array, the abscissae $v_i$.
+    - `signal`: 1-D array of the same length, $s_i$.
+
+    **Returns:** a numpy array of the interpolated zeros, in order.
+
+    **Example:**
+
+    ```python
+    jw.sign_changes([0.0, 1.0, 2.0, 3.0], [1.0, -1.0, -2.0, 2.0])  # [0.5, 2.5]
+    ```
+    """
     values = np.asarray(values, dtype=float)
     signal = np.asarray(signal, dtype=float)
     keep = np.isfinite(signal)

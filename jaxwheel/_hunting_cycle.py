@@ -61,6 +61,14 @@ class HuntingCycle(eqx.Module):
 
     `amplitude`, `period` and `stick_time` (and `point`) carry derivatives in the
     parameters (module docstring); the other fields do not.
+
+    **Example:**
+
+    ```python
+    cycle = jw.hunting_cycle(jw.WheelsetParams(speed=50.0))
+    cycle.period, cycle.stick_time, bool(cycle.differentiable)
+    jnp.abs(cycle.map_multipliers)  # all < 1: a stable cycle
+    ```
     """
 
     point: Float[Array, "*batch 3"]
@@ -301,7 +309,7 @@ def hunting_cycle(
     ```python
     p = jw.WheelsetParams(speed=50.0)
     cycle = jw.hunting_cycle(p)
-    cycle.amplitude, cycle.period  # ~5.1 mm, ~0.232 s
+    cycle.amplitude, cycle.period  # ~22.4 mm, ~0.194 s
     jax.grad(lambda fs: jw.hunting_cycle(p.replace(static_friction=fs)).amplitude)(
         1200.0
     )

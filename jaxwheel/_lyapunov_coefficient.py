@@ -47,6 +47,14 @@ class LyapunovCoefficient(eqx.Module):
       real part measures how far the point is from an exact Hopf point).
     - `q`: $A q = i\omega q$, $\langle q, q\rangle = 1$.
     - `p`: $A^T p = -i\omega p$, $\langle p, q\rangle = 1$.
+
+    **Example:**
+
+    ```python
+    hopf = jw.boundary_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
+    lc = jw.boundary_lyapunov_coefficient(hopf.params)
+    lc.l1, lc.frequency, bool(lc.subcritical)
+    ```
     """
 
     l1: Float[Array, ""]
@@ -62,8 +70,22 @@ class LyapunovCoefficient(eqx.Module):
 
 
 def criticality(l1: float) -> str:
-    """`"subcritical"` for $l_1 > 0$, `"supercritical"` for $l_1 < 0$, `"degenerate"`
-    for $l_1 = 0$ or NaN (a concrete value; for the command line and reports)."""
+    """The name of a Hopf point's type from the sign of its first Lyapunov
+    coefficient (a concrete value; for the command line and reports).
+
+    **Arguments:**
+
+    - `l1`: a concrete scalar, e.g. `LyapunovCoefficient.l1`.
+
+    **Returns:** `"subcritical"` for $l_1 > 0$, `"supercritical"` for $l_1 < 0$,
+    `"degenerate"` for $l_1 = 0$ or NaN.
+
+    **Example:**
+
+    ```python
+    jw.criticality(-0.3)  # "supercritical"
+    ```
+    """
     value = float(l1)
     if value > 0:
         return "subcritical"

@@ -23,7 +23,16 @@ class Mode(enum.IntEnum):
     """Mode of the Filippov system: which field drives the motion.
 
     The integer value is the sign of $\\dot y$ on that side; `STICK` (0) is the sliding
-    motion on $\\Sigma$ (the damper sticks, $y$ frozen, $\\dot y = 0$).
+    motion on $\\Sigma$ (the damper sticks, $y$ frozen, $\\dot y = 0$). It is the
+    `mode` argument of [`jaxwheel.mode_field`][] and the value of
+    `Trajectory.mode_final` and `Trajectory.event_modes`.
+
+    **Example:**
+
+    ```python
+    traj = jw.simulate(jw.WheelsetParams(speed=30.0), [0.01, 0, 0, 0], 5.0)
+    jw.Mode(int(traj.mode_final))  # the mode at t1 (Mode.MINUS here)
+    ```
     """
 
     MINUS = -1
@@ -32,9 +41,19 @@ class Mode(enum.IntEnum):
 
 
 class SigmaKind(enum.IntEnum):
-    """What the motion does at a point of $\\Sigma$.
+    """What the motion does at a point of $\\Sigma$: the value of
+    [`jaxwheel.classify_on_sigma`][] and of `Trajectory.event_kinds`.
 
-    See [`jaxwheel.classify_on_sigma`][].
+    With $R = 2F_y + 2K_s y$: `CROSSING_UP` ($R < -F_s$), `CROSSING_DOWN`
+    ($R > F_s$), `STICK` ($|R| < F_s$), `LEAVING_UP` / `LEAVING_DOWN` ($|R| = F_s$,
+    a stuck motion leaving into $\\dot y > 0$ / $\\dot y < 0$).
+
+    **Example:**
+
+    ```python
+    kind = jw.classify_on_sigma(jnp.array([0.0, 0.0, 1e-5, 0.0]), jw.WheelsetParams())
+    jw.SigmaKind(int(kind))  # SigmaKind.STICK
+    ```
     """
 
     STICK = 0
@@ -47,10 +66,32 @@ class SigmaKind(enum.IntEnum):
 def mode_field(x: State, mode: ArrayLike, params: WheelsetParams) -> State:
     r"""The vector field of mode `mode` (+1, -1 or 0), written once for all three.
 
-    For $s = \pm 1$ this is $f_s$ with friction $-sF_\mu(\dot y)$; for $s = 0$ it is the
-    stick field $[0, 0, \dot\psi, -2aF_x/I]$ with $\xi_y = -\psi$ (since $\dot y = 0$ on
-    $\Sigma$). `mode` may be a traced float, so an integrator carries the mode as data
-    instead of branching.
+    For $s = \pm 1$ this is $f_s$ with friction $-sF_\mu(\dot y)$,
+
+    $$f_s(x) = \Bigl[\dot y,\ \frac{-2F_y - 2K_s y - sF_\mu(\dot y)}{m},\ \dot\psi,\
+      \frac{-2aF_x}{I}\Bigr];$$
+
+    for $s = 0$ it is the stick field $[0, 0, \dot\psi, -2aF_x/I]$ with
+    $\xi_y = -\psi$ (since $\dot y = 0$ on $\Sigma$). `mode` may be a traced float, so
+    an integrator carries the mode as data instead of branching.
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `mode`: +1, -1 or 0 (a [`jaxwheel.Mode`][], an int or a float array that
+        broadcasts against `x[..., 0]`).
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $\dot x$, the same shape as `x`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    x = jnp.array([0.001, 0.01, 0.0, 0.0])
+    jw.mode_field(x, jw.Mode.PLUS, p)  # = jw.f_plus(0.0, x, p)
+    jax.jacfwd(jw.mode_field)(x, 1.0, p)  # the 4 x 4 Jacobian of f_+
+    ```
     """
     x = jnp.asarray(x)
     mode = jnp.asarray(mode, dtype=x.dtype)
@@ -78,33 +119,124 @@ def mode_field_parts(x: tuple, mode, params, forces=None) -> tuple:
 
 
 def f_plus(t: ArrayLike, x: State, args: WheelsetParams) -> State:
-    r"""Side field $f_+$ ($\dot y > 0$, friction $-F_\mu$), diffrax signature."""
+    r"""Side field $f_+$ ($\dot y > 0$, friction $-F_\mu$), diffrax signature.
+
+    $$f_+(x) = \Bigl[\dot y,\ \frac{-2F_y - 2K_s y - F_\mu(\dot y)}{m},\ \dot\psi,\
+      \frac{-2aF_x}{I}\Bigr]$$
+
+    **Arguments:**
+
+    - `t`: time (unused; the system is autonomous).
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `args`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $f_+(x)$, the same shape as `x`.
+
+    **Example:**
+
+    ```python
+    import diffrax
+    term = diffrax.ODETerm(jw.f_plus)  # valid while ydot > 0
+    jw.f_plus(0.0, jnp.array([0.0, 0.01, 0.0, 0.0]), jw.WheelsetParams())
+    ```
+    """
     del t
     return mode_field(x, 1.0, args)
 
 
 def f_minus(t: ArrayLike, x: State, args: WheelsetParams) -> State:
-    r"""Side field $f_-$ ($\dot y < 0$, friction $+F_\mu$), diffrax signature."""
+    r"""Side field $f_-$ ($\dot y < 0$, friction $+F_\mu$), diffrax signature.
+
+    $$f_-(x) = \Bigl[\dot y,\ \frac{-2F_y - 2K_s y + F_\mu(\dot y)}{m},\ \dot\psi,\
+      \frac{-2aF_x}{I}\Bigr] = -f_+(-x)$$
+
+    **Arguments:**
+
+    - `t`: time (unused; the system is autonomous).
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `args`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $f_-(x)$, the same shape as `x`.
+
+    **Example:**
+
+    ```python
+    p, x = jw.WheelsetParams(), jnp.array([0.001, -0.01, 0.0, 0.0])
+    jw.f_minus(0.0, x, p)  # equals -jw.f_plus(0.0, -x, p)
+    ```
+    """
     del t
     return mode_field(x, -1.0, args)
 
 
 def stick_field(t: ArrayLike, x: State, args: WheelsetParams) -> State:
     r"""Sliding (stick) field on $\Sigma$: $y$ frozen, $\dot y = 0$,
-    $\ddot\psi = -2aF_x/I$ with $\xi_y = -\psi$. Diffrax signature."""
+    $\ddot\psi = -2aF_x/I$ with $\xi_y = -\psi$. Diffrax signature.
+
+    $$f_0(x) = \Bigl[0,\ 0,\ \dot\psi,\ \frac{-2aF_x}{I}\Bigr]$$
+
+    **Arguments:**
+
+    - `t`: time (unused; the system is autonomous).
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)` (`ydot` is ignored:
+        the creepage uses $\dot y = 0$).
+    - `args`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $f_0(x)$, the same shape as `x`.
+
+    **Example:**
+
+    ```python
+    jw.stick_field(0.0, jnp.array([0.001, 0.0, 1e-5, 0.0]), jw.WheelsetParams())
+    ```
+    """
     del t
     return mode_field(x, 0.0, args)
 
 
 def switching_function(x: State) -> Scalar:
-    r"""$h(x) = x_2 = \dot y$; $\Sigma = \{h = 0\}$."""
+    r"""The switching function of the Filippov system.
+
+    $$h(x) = x_2 = \dot y,\qquad \Sigma = \{h = 0\}$$
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+
+    **Returns:** $h(x)$, shape `x.shape[:-1]`.
+
+    **Example:**
+
+    ```python
+    jw.switching_function(jnp.array([0.01, -0.2, 0.0, 0.0]))  # -0.2: on the f_- side
+    ```
+    """
     return x[..., 1]
 
 
 def lateral_force(x: State, params: WheelsetParams) -> Scalar:
-    r"""$R(x) = 2F_y + 2K_s y$: every lateral force but friction. On $\Sigma$ the damper
-    sticks while $|R| < F_s$ and the motion leaves into the side of
-    $\operatorname{sign}(-R)$ once $|R|$ reaches $F_s$."""
+    r"""Every lateral force on the wheelset but friction.
+
+    $$R(x) = 2F_y(x) + 2K_s y$$
+
+    On $\Sigma$ the damper sticks while $|R| < F_s$ and the motion leaves into the side
+    of $\operatorname{sign}(-R)$ once $|R|$ reaches $F_s$.
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** $R(x)$ [N], shape `x.shape[:-1]`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    r = jw.lateral_force(jnp.array([0.001, 0.0, 0.0, 0.0]), p)
+    bool(abs(r) < p.static_friction)  # False: this point of Sigma crosses
+    ```
+    """
     _, fy = creep_forces(x, params)
     return 2 * fy + 2 * params.spring_stiffness * x[..., 0]
 
@@ -133,7 +265,22 @@ def classify_on_sigma(
 
     The component $x_2$ is ignored (the point is taken on $\Sigma$).
 
-    **Returns:** an integer array, the `SigmaKind` value.
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+    - `rtol`: relative width of the boundary band $|R| = F_s$.
+
+    **Returns:** an int32 array of shape `x.shape[:-1]`, the
+    [`jaxwheel.SigmaKind`][] value.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    xs = jnp.array([[0.0, 0.0, 1e-5, 0.0], [0.001, 0.0, 0.0, 0.0]])
+    jw.classify_on_sigma(xs, p)  # [STICK, CROSSING_DOWN] = [0, 2]
+    ```
     """
     r = lateral_force(jnp.asarray(x).at[..., 1].set(0.0), params)
     fs = params.static_friction
@@ -148,8 +295,27 @@ def classify_on_sigma(
 
 
 def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
-    r"""The mode in which motion continues from a point of $\Sigma$:
-    $\operatorname{sign}(-R)$ when $|R| \ge F_s$, stick (0) when $|R| < F_s$."""
+    r"""The mode in which motion continues from a point of $\Sigma$.
+
+    $$s(x) = \begin{cases} \operatorname{sign}(-R(x)) & |R(x)| \ge F_s \\
+      0\ \text{(stick)} & |R(x)| < F_s \end{cases}$$
+
+    The component $x_2$ is ignored (the point is taken on $\Sigma$).
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** an int32 array of shape `x.shape[:-1]` with values in
+    `{-1, 0, 1}` (a [`jaxwheel.Mode`][] value).
+
+    **Example:**
+
+    ```python
+    jw.sigma_mode(jnp.array([0.001, 0.0, 0.0, 0.0]), jw.WheelsetParams())  # -1
+    ```
+    """
     r = lateral_force(jnp.asarray(x).at[..., 1].set(0.0), params)
     return jnp.where(
         jnp.abs(r) < params.static_friction, 0, jnp.where(r < 0, 1, -1)

@@ -26,7 +26,29 @@ from ._response import Quantity, rms_response
 
 
 class AbstractObjective(eqx.Module):
-    """A scalar function of the wheelset parameters (module docstring)."""
+    """A scalar function $J(p)$ of the wheelset parameters, for
+    [`jaxwheel.sensitivity`][] and [`jaxwheel.tune`][].
+
+    `objective(params)` returns $J$, differentiable with `jax.grad` and
+    `jax.jacfwd`; `objective.evaluate(params)` returns `(value, differentiable)`,
+    where `differentiable` is False where the derivative does not exist (a fold of the
+    cycle, a crossing-sliding or grazing event, a failed solve). A subclass sets the
+    class variables `name` and `unit` (and `jittable = False` if it cannot run under
+    `jax.jit`/`jax.vmap`) and implements `evaluate`.
+
+    **Example:**
+
+    ```python
+    class StuckYaw(jw.AbstractObjective):
+        name = "psi_star"
+        unit = "rad"
+
+        def evaluate(self, params):
+            return jw.boundary_yaw(params), jnp.array(True)
+
+    print(jw.sensitivity(StuckYaw(), jw.WheelsetParams()).table())
+    ```
+    """
 
     name: ClassVar[str]
     unit: ClassVar[str]
@@ -36,7 +58,15 @@ class AbstractObjective(eqx.Module):
     def evaluate(
         self, params: WheelsetParams
     ) -> tuple[Float[Array, ""], Bool[Array, ""]]:
-        """`(value, differentiable)` at `params`."""
+        r"""`(value, differentiable)` at `params`.
+
+        **Arguments:**
+
+        - `params`: a scalar [`jaxwheel.WheelsetParams`][].
+
+        **Returns:** `(value, differentiable)`, a float scalar $J(p)$ and a bool
+        scalar (whether $\partial J/\partial p$ exists there).
+        """
 
     def __call__(self, params: WheelsetParams) -> Float[Array, ""]:
         return self.evaluate(params)[0]
@@ -44,8 +74,24 @@ class AbstractObjective(eqx.Module):
 
 class HopfSpeed(AbstractObjective):
     r"""The nonsmooth Hopf speed $V_H$, $B(V_H) = 0$ ([`jaxwheel.boundary_hopf`][]),
-    differentiable by the implicit function theorem $\partial V_H/\partial p =
-    -B_p/B_V$. `params.speed` is ignored; `search` brackets $V_H$ [m/s]."""
+    differentiable by the implicit function theorem
+
+    $$\frac{\partial V_H}{\partial p} = -\frac{B_p}{B_V}.$$
+
+    `params.speed` is ignored. Name `"hopf"`, unit m/s, `jit`-able.
+
+    **Arguments:**
+
+    - `search`: `(low, high)` bracketing $V_H$ [m/s].
+
+    **Example:**
+
+    ```python
+    objective = jw.HopfSpeed(search=(10.0, 200.0))
+    objective(jw.WheelsetParams())  # 44.3788
+    jax.grad(objective)(jw.WheelsetParams()).conicity  # dV_H / dlambda
+    ```
+    """
 
     search: tuple[float, float] = eqx.field(default=(1.0, 1000.0), static=True)
     name: ClassVar[str] = "hopf"
@@ -63,7 +109,22 @@ class NonlinearCriticalSpeed(AbstractObjective):
     ([`jaxwheel.critical_speed`][]), differentiable through the fold's defining
     system. Not `jit`-able; each evaluation continues the cycle branch (tens of
     seconds cold, a few with `start`, a result for nearby parameters); its gradient
-    costs one more period per parameter."""
+    costs one more period per parameter. Name `"critical"`, unit m/s.
+
+    $$V^*:\ P(z^*, V^*) = z^*,\quad \det(D_zP(z^*, V^*) - I) = 0$$
+
+    **Arguments:** `start`, `start_speed`, `x0`, `transient`: as
+    [`jaxwheel.critical_speed`][] (`start` is a [`jaxwheel.CriticalSpeed`][] for
+    nearby parameters).
+
+    **Example:**
+
+    ```python
+    cs = jw.critical_speed(jw.WheelsetParams())
+    objective = jw.NonlinearCriticalSpeed(start=cs)  # warm start
+    jw.sensitivity(objective, jw.WheelsetParams(static_friction=1300.0))
+    ```
+    """
 
     start: CriticalSpeed | None = None
     start_speed: float = 50.0
@@ -111,7 +172,27 @@ class _CycleObjective(AbstractObjective):
 class CycleAmplitude(_CycleObjective):
     r"""Amplitude [m] (largest $y$ at the section) of the hunting cycle at `speed`
     (default `params.speed`), by shooting from `guess` or from a simulation of
-    `transient` seconds from `x0` ([`jaxwheel.hunting_cycle`][])."""
+    `transient` seconds from `x0` ([`jaxwheel.hunting_cycle`][]). Name
+    `"amplitude"`, `jit`-able.
+
+    $$J = \max_{i < k} y_i,\qquad P^k(z^*) = z^*$$
+
+    **Arguments:**
+
+    - `speed`: the speed [m/s] (default: `params.speed`).
+    - `guess`: a section point $(y, \psi, \dot\psi)$ to shoot from (default: the
+        end of the transient).
+    - `x0`, `transient`: the simulation that provides the guess.
+    - `k`: returns per period; `shooting`: a [`jaxwheel.Shooting`][].
+
+    **Example:**
+
+    ```python
+    objective = jw.CycleAmplitude(speed=50.0)
+    objective(jw.WheelsetParams())  # y at the peak [m]
+    jw.sensitivity(objective).table()
+    ```
+    """
 
     name: ClassVar[str] = "amplitude"
     unit: ClassVar[str] = "m"
@@ -119,7 +200,17 @@ class CycleAmplitude(_CycleObjective):
 
 
 class CyclePeriod(_CycleObjective):
-    """Period [s] of the hunting cycle (as [`jaxwheel.CycleAmplitude`][])."""
+    """Period $T$ [s] of the hunting cycle, $P^k(z^*) = z^*$. Name `"period"`,
+    `jit`-able.
+
+    **Arguments:** as [`jaxwheel.CycleAmplitude`][].
+
+    **Example:**
+
+    ```python
+    jw.CyclePeriod(speed=50.0)(jw.WheelsetParams())  # T [s]
+    ```
+    """
 
     name: ClassVar[str] = "period"
     unit: ClassVar[str] = "s"
@@ -127,9 +218,17 @@ class CyclePeriod(_CycleObjective):
 
 
 class CycleStickTime(_CycleObjective):
-    """Total stick time per period [s] of the hunting cycle (as
-    [`jaxwheel.CycleAmplitude`][]); zero, with zero derivative, for a cycle that
-    never sticks."""
+    """Total stick time per period [s] of the hunting cycle; zero, with zero
+    derivative, for a cycle that never sticks. Name `"stick_time"`, `jit`-able.
+
+    **Arguments:** as [`jaxwheel.CycleAmplitude`][].
+
+    **Example:**
+
+    ```python
+    jw.CycleStickTime(speed=50.0)(jw.WheelsetParams())
+    ```
+    """
 
     name: ClassVar[str] = "stick_time"
     unit: ClassVar[str] = "s"
@@ -139,7 +238,26 @@ class CycleStickTime(_CycleObjective):
 class RMSResponse(AbstractObjective):
     r"""RMS of `quantity` over `window` of the motion from `x0` at `speed` (default
     `params.speed`) ([`jaxwheel.rms_response`][]): ride comfort with the default
-    lateral acceleration [m/s^2]."""
+    lateral acceleration [m/s^2]. Name `"rms"`, `jit`-able.
+
+    $$J = \sqrt{\frac{1}{t_b - t_a}\int_{t_a}^{t_b} q(x(t))^2\,\mathrm{d}t}$$
+
+    **Arguments:**
+
+    - `speed`: the speed [m/s] (default: `params.speed`).
+    - `x0`: the initial state.
+    - `window`: $(t_a, t_b)$ [s].
+    - `quantity`: $q$, one of `"lateral_displacement"`, `"lateral_velocity"`,
+        `"lateral_acceleration"`, `"yaw"`, `"yaw_rate"`, `"yaw_acceleration"`.
+    - `rtol`, `atol`: integrator tolerances.
+
+    **Example:**
+
+    ```python
+    objective = jw.RMSResponse(speed=40.0, window=(5.0, 10.0))
+    jw.tune(objective, jw.WheelsetParams(), ["spring_stiffness"])
+    ```
+    """
 
     speed: float | None = None
     x0: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
@@ -175,8 +293,25 @@ _BY_NAME = {
 
 
 def objective_by_name(name: str, **kwargs) -> AbstractObjective:
-    """The objective called `name` (`hopf`, `critical`, `amplitude`, `period`,
-    `stick_time`, `rms`), built with `kwargs`."""
+    """The objective called `name`, built with `kwargs` (for the command line).
+
+    **Arguments:**
+
+    - `name`: `"hopf"` ([`jaxwheel.HopfSpeed`][]), `"critical"`
+        ([`jaxwheel.NonlinearCriticalSpeed`][]), `"amplitude"`
+        ([`jaxwheel.CycleAmplitude`][]), `"period"` ([`jaxwheel.CyclePeriod`][]),
+        `"stick_time"` ([`jaxwheel.CycleStickTime`][]) or `"rms"`
+        ([`jaxwheel.RMSResponse`][]).
+    - `**kwargs`: the fields of that objective.
+
+    **Returns:** an [`jaxwheel.AbstractObjective`][].
+
+    **Example:**
+
+    ```python
+    objective = jw.objective_by_name("rms", speed=40.0, quantity="yaw_rate")
+    ```
+    """
     if name not in _BY_NAME:
         raise ValueError(f"objective must be one of {sorted(_BY_NAME)}, got {name!r}.")
     return _BY_NAME[name](**kwargs)

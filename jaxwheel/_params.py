@@ -113,7 +113,21 @@ class WheelsetParams(eqx.Module):
                 raise ValueError(f"WheelsetParams.{name} must be {what}, got {value}.")
 
     def replace(self, **changes: ScalarLike) -> "WheelsetParams":
-        """A copy with the named fields replaced (validated like the constructor)."""
+        """A copy with the named fields replaced (validated like the constructor).
+
+        **Arguments:**
+
+        - `**changes`: `FIELD=value` for any of [`jaxwheel.field_names`][]; an unknown
+            name raises a `ValueError` listing the known ones.
+
+        **Returns:** a new [`jaxwheel.WheelsetParams`][].
+
+        **Example:**
+
+        ```python
+        p = jw.WheelsetParams().replace(speed=60.0, static_friction=1500.0)
+        ```
+        """
         unknown = set(changes) - set(field_names())
         if unknown:
             raise ValueError(
@@ -131,19 +145,62 @@ class WheelsetParams(eqx.Module):
 
 
 def field_names() -> tuple[str, ...]:
-    """Names of the `WheelsetParams` fields, in declaration order."""
+    """Names of the `WheelsetParams` fields, in declaration order.
+
+    **Returns:** a tuple of field names, `("speed", "mass", ..., "kinetic_friction")`.
+
+    **Example:**
+
+    ```python
+    values = {n: float(getattr(jw.WheelsetParams(), n)) for n in jw.field_names()}
+    ```
+    """
     return tuple(f.name for f in dataclasses.fields(WheelsetParams))
 
 
 def stack_params(params: list[WheelsetParams]) -> WheelsetParams:
-    """Stack a list of scalar parameter sets into one with a leading batch axis."""
+    """Stack a list of scalar parameter sets into one with a leading batch axis.
+
+    **Arguments:**
+
+    - `params`: a non-empty list of [`jaxwheel.WheelsetParams`][] with equal batch
+        shapes (usually scalar).
+
+    **Returns:** one [`jaxwheel.WheelsetParams`][] whose every leaf has shape
+    `(len(params), ...)`; passed to a solver it runs one lane per set.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams()
+    batch = jw.stack_params([p.replace(speed=v) for v in (40.0, 50.0, 60.0)])
+    batch.batch_shape  # (3,)
+    ```
+    """
     if len(params) == 0:
         raise ValueError("stack_params needs at least one WheelsetParams.")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *params)
 
 
 def broadcast_params(params: WheelsetParams) -> WheelsetParams:
-    """Broadcast every leaf to the common batch shape (needed before `jax.vmap`)."""
+    """Broadcast every leaf to the common batch shape (needed before `jax.vmap`,
+    which maps every leaf along the same axis).
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][] whose leaves may have different,
+        broadcast-compatible shapes.
+
+    **Returns:** the same parameters with every leaf of shape `params.batch_shape`.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=jnp.linspace(40.0, 60.0, 5))  # other leaves scalar
+    full = jw.broadcast_params(p)
+    full.mass.shape  # (5,)
+    ```
+    """
     shape = params.batch_shape
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, shape), params)
 
@@ -155,6 +212,22 @@ def check_params(params: WheelsetParams) -> WheelsetParams:
     `eqx.branched_error_if` that fires inside `jit` when a traced value is invalid (for
     example a speed computed inside a sweep), naming the first offending field. It is
     called once at the entry of each solver, never in inner loops.
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][], concrete or traced.
+
+    **Returns:** `params` unchanged in value, with the check attached to its `speed`
+    leaf (use the returned parameters, or the check is dead code under `jit`).
+
+    **Example:**
+
+    ```python
+    @jax.jit
+    def hopf_function(v):
+        p = jw.check_params(jw.WheelsetParams(speed=v))  # errors at run time if v <= 0
+        return jw.boundary_hopf_function(p)
+    ```
     """
     names = tuple(_RULES)
     flags = []

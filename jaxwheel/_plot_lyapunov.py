@@ -24,8 +24,19 @@ def plot_lyapunov(
     - `index`: the batch index of the orbit to plot, for a batched result.
     - `which`: the exponents to plot (default all).
     - `time_unit`: for the axis labels.
+    - `bands`: draw the $\pm 2$ standard-error bands.
 
     **Returns:** the axes (save with `ax.figure.savefig(path)`).
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    spectrum = jw.lyapunov_spectrum(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                                    time=50.0, transient=20.0)
+    ax = jaxwheel.plot.plot_lyapunov(spectrum)
+    ax.figure.savefig("lyapunov.png")
+    ```
     """
     if ax is None:
         from matplotlib.figure import Figure

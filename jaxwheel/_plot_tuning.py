@@ -9,9 +9,23 @@ def plot_sensitivity(
 ) -> Figure:
     r"""Horizontal bars of the elasticities $\partial\ln J/\partial\ln p_i$ of a
     [`jaxwheel.Sensitivity`][] (one parameter set), largest magnitude on top;
-    `top` keeps only that many.
+    `top` keeps only that many. Negative elasticities are red.
 
-    **Returns:** the figure.
+    **Arguments:**
+
+    - `sens`: a [`jaxwheel.Sensitivity`][] of one parameter set.
+    - `fig`: a `matplotlib.figure.Figure` to draw in (default: a new one).
+    - `top`: keep only the `top` largest magnitudes (default: all fields).
+
+    **Returns:** the `matplotlib.figure.Figure`.
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    fig = jaxwheel.plot.plot_sensitivity(jw.sensitivity(jw.HopfSpeed()), top=8)
+    fig.savefig("sensitivity.png")
+    ```
     """
     ela = np.asarray(sens.elasticity, dtype=float)
     order = np.argsort(np.abs(ela), kind="stable")
@@ -34,9 +48,23 @@ def plot_sensitivity(
 
 def plot_tune_history(result, *, fig: Figure | None = None) -> Figure:
     """The objective against the BFGS step for every start of a
-    [`jaxwheel.TuneResult`][].
+    [`jaxwheel.TuneResult`][] (`history_values`).
 
-    **Returns:** the figure.
+    **Arguments:**
+
+    - `result`: a [`jaxwheel.TuneResult`][].
+    - `fig`: a `matplotlib.figure.Figure` to draw in (default: a new one).
+
+    **Returns:** the `matplotlib.figure.Figure`.
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    res = jw.tune(jw.HopfSpeed(), jw.WheelsetParams(), ["conicity"],
+                  bounds={"conicity": (0.05, 0.3)}, maximize=True)
+    jaxwheel.plot.plot_tune_history(res).savefig("tune.png")
+    ```
     """
     values = np.asarray(result.history_values, dtype=float)
     if fig is None:

@@ -28,14 +28,46 @@ _MAX_TIME = RESULTS.max_time_reached._value
 
 
 def section_state(z: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 4"]:
-    r"""The state $(y, 0, \psi, \dot\psi)$ on $\Sigma$ of section coordinates
-    $z = (y, \psi, \dot\psi)$."""
+    r"""The state on $\Sigma$ of section coordinates $z = (y, \psi, \dot\psi)$.
+
+    $$x = (z_1, 0, z_2, z_3)$$
+
+    **Arguments:**
+
+    - `z`: section coordinates, shape `(*batch, 3)`.
+
+    **Returns:** the states, shape `(*batch, 4)`; the inverse of
+    [`jaxwheel.section_coordinates`][].
+
+    **Example:**
+
+    ```python
+    jw.section_state([0.02, 0.003, -0.46])  # [0.02, 0.0, 0.003, -0.46]
+    ```
+    """
     z = jnp.asarray(z, dtype=jnp.result_type(float))
     return jnp.stack([z[..., 0], jnp.zeros_like(z[..., 0]), z[..., 1], z[..., 2]], -1)
 
 
 def section_coordinates(x: Float[ArrayLike, "*batch 4"]) -> Float[Array, "*batch 3"]:
-    r"""$z = (x_1, x_3, x_4)$ of a state on the section."""
+    r"""The section coordinates of a state on the section.
+
+    $$z = (x_1, x_3, x_4) = (y, \psi, \dot\psi)$$
+
+    **Arguments:**
+
+    - `x`: states, shape `(*batch, 4)` (`x[..., 1]` is dropped).
+
+    **Returns:** `z`, shape `(*batch, 3)`.
+
+    **Example:**
+
+    ```python
+    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                      transient=20.0, n_points=5)
+    z = jw.section_coordinates(sec.points)  # shape (5, 3)
+    ```
+    """
     x = jnp.asarray(x)
     return jnp.stack([x[..., 0], x[..., 2], x[..., 3]], -1)
 
@@ -129,6 +161,16 @@ def poincare(
     - `rtol`, `atol`, `solver`, `max_steps`, `max_events`, `throw`: as in `simulate`.
 
     **Returns:** a [`jaxwheel.Section`][].
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    p = jw.WheelsetParams(speed=jnp.linspace(50.0, 60.0, 64))  # 64 lanes
+    sec = jw.poincare(p, [0.01, 0, 0, 0], transient=100.0, n_points=50)
+    sec.points.shape  # (64, 50, 4)
+    fig = jaxwheel.plot.plot_section(sec.points[-1])
+    ```
     """
     if t_max is None:
         t_max = transient + 50.0 + 2.0 * n_points
@@ -185,7 +227,29 @@ def return_map(
     switch-time sensitivities included. Its accuracy follows the tolerance: about
     1e-3 relative at rtol = 1e-7, 1e-6 at 1e-10 (the default here).
 
+    $$P^k(z) = z\bigl(\varphi_T(x)\bigr),\qquad x = (z_1, 0, z_2, z_3),$$
+
+    $T$ the time of the $k$-th arrival and $\varphi$ the Filippov flow.
+
+    **Arguments:**
+
+    - `z`: section coordinates $(y, \psi, \dot\psi)$, shape `(*batch, 3)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][] (broadcast against `z`'s batch).
+    - `k`: the iterate.
+    - `t_max`: give up (a `max_time_reached` failure) at this time of flight [s].
+    - `rtol`, `atol`: tolerances (tight by default: the map is differentiated).
+    - `solver`, `max_steps`, `throw`: as in [`jaxwheel.simulate`][].
+
     **Returns:** `(z_next, T)` with $T$ the time of flight of the $k$ returns.
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=50.0)
+    z = jnp.array([0.02, 0.003, -0.46])
+    z1, T = jw.return_map(z, p)
+    jac = jax.jacfwd(lambda z: jw.return_map(z, p)[0])(z)  # D_z P, 3 x 3
+    ```
     """
     _check_positive_int("k", k)
     x0 = section_state(z)

@@ -89,6 +89,13 @@ class Response(eqx.Module):
         $\Sigma$ [m/s^2] (0: a grazing event, where the derivative does not exist).
     - `result`: the integrator's [`jaxwheel.RESULTS`][] code (as an int).
     - `differentiable`: successful and no grazing arrival.
+
+    **Example:**
+
+    ```python
+    r = jw.rms_response(jw.WheelsetParams(speed=40.0), quantity="yaw_rate")
+    r.rms, r.mean_square, bool(r.differentiable)
+    ```
     """
 
     rms: Float[Array, "*batch"]
@@ -186,6 +193,8 @@ def rms_response(
     max_events: int = 100_000,
 ) -> Response:
     r"""RMS of `quantity` over `window` of the motion from `x0` (module docstring).
+
+    $$J = \sqrt{\frac{1}{t_b - t_a}\int_{t_a}^{t_b} q(x(t))^2\,\mathrm{d}t}$$
 
     Simulates from `x0` at $t = 0$ to the end of the window; the integral of $q^2$ is
     part of the integrated state. `jax.jit`, `jax.vmap` over parameters, `jax.grad`

@@ -33,6 +33,14 @@ class Sensitivity(eqx.Module):
         docstring; 0 where $J = 0$).
     - `differentiable`: whether the derivative exists at $p$ (False at a
         bifurcation or a failed solve: the numbers are then not meaningful).
+
+    **Example:**
+
+    ```python
+    s = jw.sensitivity(jw.HopfSpeed())
+    s.as_dict()["elasticity"]["conicity"]
+    print(s.table())
+    ```
     """
 
     objective: str = eqx.field(static=True)
@@ -45,7 +53,11 @@ class Sensitivity(eqx.Module):
     differentiable: Bool[Array, "*batch"]
 
     def as_dict(self) -> dict:
-        """A JSON-ready dictionary (one parameter set)."""
+        """A JSON-ready dictionary (one parameter set).
+
+        **Returns:** `{"objective", "value", "unit", "differentiable", "gradient":
+        {FIELD: float}, "elasticity": {FIELD: float}}`.
+        """
         grad = np.asarray(self.gradient)
         ela = np.asarray(self.elasticity)
         return {
@@ -58,7 +70,11 @@ class Sensitivity(eqx.Module):
         }
 
     def table(self) -> str:
-        """A text table sorted by |elasticity| (one parameter set)."""
+        r"""A text table sorted by |elasticity| (one parameter set).
+
+        **Returns:** a string: a header with $J$, then one row per field with its
+        value, $\partial J/\partial p_i$ and $\varepsilon_i$.
+        """
         order = np.argsort(-np.abs(np.asarray(self.elasticity)), kind="stable")
         lines = [
             f"{self.objective} = {float(self.value):.8g} {self.unit}"
@@ -96,6 +112,14 @@ def sensitivity(
 
     A batch of parameter sets ([`jaxwheel.stack_params`][]) is evaluated with
     `jax.vmap` for `jit`-able objectives, one set at a time otherwise.
+
+    $$\varepsilon_i = \frac{p_i}{J}\frac{\partial J}{\partial p_i}$$
+
+    **Arguments:**
+
+    - `objective`: an [`jaxwheel.AbstractObjective`][].
+    - `params`: a [`jaxwheel.WheelsetParams`][], possibly with batch axes (default:
+        the Table 1 values).
 
     **Returns:** a [`jaxwheel.Sensitivity`][]; `.table()` prints it,
     [`jaxwheel.plot.plot_sensitivity`][] draws it, `.as_dict()` serialises it.

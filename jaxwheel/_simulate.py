@@ -103,6 +103,12 @@ def simulate(
     rules. The result is differentiable in forward mode (`jax.jvp`, `jax.jacfwd`) with
     respect to `params`, `x0` and `t1`, including the switch-time sensitivities.
 
+    $$\dot x = f_{s(t)}(x),\qquad s \in \{+1, -1, 0\},$$
+
+    with $f_{\pm 1} = f_\pm$ off $\Sigma$ and $f_0$ the stick field (see
+    [`jaxwheel.mode_field`][]), $s$ switching by the Filippov rules of
+    [`jaxwheel.classify_on_sigma`][].
+
     **Arguments:**
 
     - `params`: a [`jaxwheel.WheelsetParams`][] (leaves may carry batch axes), or any

@@ -8,7 +8,16 @@ from ._custom_types import Array, Float, Int
 class RESULTS(eqx.Enumeration):
     """Per-run result codes. `throw=True` turns a failure into a runtime error with
     this message; `throw=False` returns it in the result so a batched sweep keeps its
-    other lanes."""
+    other lanes.
+
+    **Example:**
+
+    ```python
+    traj = jw.simulate(jw.WheelsetParams(), [0.01, 0, 0, 0], 5.0, max_steps=100,
+                       throw=False)
+    traj.result == jw.RESULTS.max_steps_reached  # True (per lane): raise max_steps
+    ```
+    """
 
     successful = ""
     max_steps_reached = (
@@ -30,7 +39,18 @@ class RESULTS(eqx.Enumeration):
 
 
 class Stats(eqx.Module):
-    """Step counts of a run (per lane)."""
+    """Step counts of a run (per lane): `Trajectory.stats`, `Section.stats`.
+
+    **Fields:** `num_steps` (attempted steps), `num_accepted`, `num_rejected`,
+    `num_events` (mode changes), each of shape `*batch`.
+
+    **Example:**
+
+    ```python
+    traj = jw.simulate(jw.WheelsetParams(), [0.01, 0, 0, 0], 5.0)
+    traj.stats.num_accepted, traj.stats.num_events
+    ```
+    """
 
     num_steps: Int[Array, "*batch"]
     num_accepted: Int[Array, "*batch"]
@@ -54,6 +74,18 @@ class Trajectory(eqx.Module):
         in order, its time, the state on $\Sigma$ ($\dot y = 0$ exactly), its
         [`jaxwheel.SigmaKind`][] and the mode entered; `num_events` of them are valid.
     - `stats`: step counts; `result`: a [`jaxwheel.RESULTS`][] per run.
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    traj = jw.simulate(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0], 5.0,
+                       ts=jnp.linspace(0.0, 5.0, 501))
+    y = traj.ys[:, 0]
+    n = int(traj.num_events)
+    arrivals = traj.event_times[:n]
+    fig = jaxwheel.plot.plot_phase_portrait(traj)
+    ```
     """
 
     ts: Float[Array, "*batch nsave"]
@@ -84,6 +116,14 @@ class Section(eqx.Module):
     - `num_points`: how many slots are valid (the rest are NaN).
     - `x_final`, `t_final`, `mode_final`: where the run stopped (for continuing it).
     - `stats`, `result`: as in [`jaxwheel.Trajectory`][].
+
+    **Example:**
+
+    ```python
+    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                      transient=20.0, n_points=10)
+    sec.points[:, 0], sec.return_times  # y at the section, the periods
+    ```
     """
 
     points: Float[Array, "*batch npoints 4"]

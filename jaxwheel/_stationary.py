@@ -37,6 +37,13 @@ class StationarySet(eqx.Module):
     - `eigenvalues_plus`, `eigenvalues_minus`: of $\partial f_\pm/\partial x$ there,
       by decreasing real part (equal, by the mirror symmetry $f_-(x) = -f_+(-x)$).
     - `stable`: the boundary equilibria are linearly stable for their side field.
+
+    **Example:**
+
+    ```python
+    s = jw.stationary_set(jw.WheelsetParams(speed=40.0))
+    s.yaw_max, s.eigenvalues_plus[0], bool(s.stable)  # stable below V_H = 44.38 m/s
+    ```
     """
 
     yaw_min: Float[Array, ""]
@@ -53,6 +60,15 @@ def stationary_set(params: WheelsetParams) -> StationarySet:
     r"""The stuck interval $|\psi| \le \psi^*$ and the boundary equilibria, with the
     eigenvalues of each side field there. Batch over parameter sets with `jax.vmap`
     (e.g. $\psi^*(F_s)$).
+
+    $$x_\pm = (0, 0, \pm\psi^*, 0),\qquad
+      \operatorname{eig}\frac{\partial f_\pm}{\partial x}(x_\pm)$$
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** a [`jaxwheel.StationarySet`][].
 
     **Example:**
 
@@ -104,6 +120,27 @@ def boundary_branch(
     choose `algorithm.ds` for the parameter's scale ($\Delta\mu \approx
     \Delta s/\sqrt{1-\theta}$ along these branches). One compilation serves both
     sides, every lens and every step size.
+
+    The continued problem is $f_\pm(x, \mu) = 0$, $\mu$ = `where(params)`.
+
+    **Arguments:**
+
+    - `params`: a scalar [`jaxwheel.WheelsetParams`][], the start of the branch.
+    - `where`: lens of the continued parameter (default: the speed).
+    - `algorithm`: a [`jaxwheel.PseudoArclength`][].
+    - `side`: +1 ($f_+$ at $x_+$) or -1 ($f_-$ at $x_-$).
+    - `**options`: run options of [`jaxwheel.continuation`][].
+
+    **Returns:** a [`jaxwheel.Branch`][] (its `parameter` is `where(params)` along
+    the branch, its `special` points include the Hopf point).
+
+    **Example:**
+
+    ```python
+    branch = jw.boundary_branch(jw.WheelsetParams(speed=30.0),
+                                parameter_bounds=(30.0, 60.0))
+    branch.special_kind[0], branch.special_parameter[0]  # HOPF at 44.3788 m/s
+    ```
     """
     if side not in (1, -1):
         raise ValueError(f"side must be +1 or -1, got {side}.")

@@ -31,12 +31,18 @@ def sweep(
 
     **Arguments:**
 
+    - `fn`: `fn(params_chunk, x0_chunk)`, both with one leading lane axis of length
+        `chunk_size`.
+    - `params`: a [`jaxwheel.WheelsetParams`][] with batch axes.
+    - `x0`: initial states, shape `(*batch, 4)` (broadcast against `params`).
     - `chunk_size`: lanes per call; memory grows linearly with it.
     - `progress`: show a `tqdm` progress bar (lanes done).
     - `on_chunk`: called as `on_chunk(index, result)` after each chunk, for example to
         write finished work to disk so that an interruption loses nothing finished.
+    - `description`: the progress bar's label.
 
-    **Returns:** the concatenated result with leading axes `batch`.
+    **Returns:** the concatenated result with leading axes `batch`, as numpy arrays
+    (the pytree structure of `fn`'s output).
 
     **Example:**
 

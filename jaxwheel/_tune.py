@@ -49,6 +49,16 @@ class TuneResult(eqx.Module):
     - `converged`: per start, BFGS's termination criterion was met.
     - `num_steps`: steps taken.
     - `differentiable`: the objective's derivative exists at the optimum.
+
+    **Example:**
+
+    ```python
+    import jaxwheel.plot
+    res = jw.tune(jw.HopfSpeed(), jw.WheelsetParams(), ["static_friction"],
+                  bounds={"static_friction": (1000.0, 2000.0)}, maximize=True)
+    res.params.static_friction, res.value, res.as_dict()["history"]
+    fig = jaxwheel.plot.plot_tune_history(res)
+    ```
     """
 
     params: WheelsetParams
@@ -67,7 +77,12 @@ class TuneResult(eqx.Module):
     differentiable: Bool[Array, ""]
 
     def as_dict(self) -> dict:
-        """A JSON-ready summary."""
+        """A JSON-ready summary.
+
+        **Returns:** `{"maximize", "initial_value", "value", "free", "optimum":
+        {FIELD: float}, "differentiable", "num_steps", "converged": [bool per start],
+        "history": [[float per step] per start]}`.
+        """
         return {
             "maximize": self.maximize,
             "initial_value": float(self.initial_value),
