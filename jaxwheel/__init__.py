@@ -125,6 +125,7 @@ from ._periodic import (  # noqa: E402
     PeriodicOrbit as PeriodicOrbit,
     Shooting as Shooting,
     ShootingResult as ShootingResult,
+    switch_branch as switch_branch,
 )
 from ._poincare import (  # noqa: E402
     poincare as poincare,

@@ -54,7 +54,18 @@ _SPACINGS = 2.0
 
 
 class AttractorKind(enum.IntEnum):
-    """What an orbit settles on (see [`jaxwheel.classify_points`][])."""
+    """What an orbit settles on (see [`jaxwheel.classify_points`][]): the value of
+    `Classification.kind`.
+
+    **Example:**
+
+    ```python
+    c = jw.classify_attractor(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0])
+    jw.AttractorKind(int(c.kind))  # AttractorKind.PERIODIC
+    # diag: a classified jw.diagram(...); a mask of its chaotic runs
+    chaotic = diag.classification.kind == jw.AttractorKind.CHAOTIC
+    ```
+    """
 
     STATIONARY = 0
     PERIODIC = 1
@@ -64,7 +75,17 @@ class AttractorKind(enum.IntEnum):
 
 
 class Symmetry(enum.IntEnum):
-    """Whether the attractor is its own mirror image."""
+    """Whether the attractor is its own mirror image: the value of
+    `Classification.symmetry` (`UNKNOWN` without a mirror orbit to compare with, or
+    for a stationary state).
+
+    **Example:**
+
+    ```python
+    c = jw.classify_attractor(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0])
+    jw.Symmetry(int(c.symmetry))  # Symmetry.SYMMETRIC
+    ```
+    """
 
     UNKNOWN = 0
     SYMMETRIC = 1
@@ -90,6 +111,16 @@ class Classification(eqx.Module):
         the cyclic order (0 on an invariant closed curve).
     - `mirror_distance`: how far the mirror orbit's points are from the orbit's,
         relative to the threshold (<= 1: symmetric).
+
+    **Example:**
+
+    ```python
+    c = jw.classify_attractor(jw.WheelsetParams(speed=jnp.array([50.0, 60.0])),
+                              [0.01, 0, 0, 0])
+    c.kind, c.period  # [1, 1] (PERIODIC), [1, 2]
+    # describe one entry of a batched result: index every field first
+    jax.tree_util.tree_map(lambda a: a[1], c).describe()  # "asymmetric period-2"
+    ```
     """
 
     kind: Int[Array, "*batch"]
@@ -104,7 +135,13 @@ class Classification(eqx.Module):
     mirror_distance: Float[Array, "*batch"]
 
     def describe(self) -> str:
-        """One line in words (for an unbatched result)."""
+        """One line in words (for an unbatched result).
+
+        **Returns:** a string: the symmetry when known and the kind (e.g.
+        `"symmetric period-1"`, `"quasi-periodic (invariant closed curve)"`), then
+        the largest exponent and its standard error when one was given (e.g.
+        `"chaotic; largest exponent 0.5 +- 0.01 (> 0 by 50.0 standard errors)"`).
+        """
         kind = AttractorKind(int(self.kind))
         text = {
             AttractorKind.STATIONARY: "stationary",
@@ -305,6 +342,18 @@ def classify_points(
         point to the other set is within 2 point spacings (plus the tolerance).
 
     **Returns:** a [`jaxwheel.Classification`][].
+
+    **Example** (a period-2 sequence of section points, its own mirror set):
+
+    ```python
+    pair = jnp.array([[0.022, 0.0, 0.003, -0.46], [0.018, 0.0, 0.002, -0.52]])
+    points = jnp.tile(pair, (20, 1))  # (40, 4)
+    c = jw.classify_points(points, mirror_points=points)
+    c.describe()  # "symmetric period-2"
+    sec = jw.poincare(jw.WheelsetParams(speed=jnp.array([50.0, 60.0])),
+                      [0.01, 0, 0, 0], transient=100.0, n_points=100)
+    jw.classify_points(sec.points).period  # [1, 2]: period-1, then period-2
+    ```
     """
     points = jnp.asarray(points, dtype=jnp.result_type(float))
     if points.ndim < 2:
@@ -467,6 +516,23 @@ def classify_attractor(
     points are not periodic or stationary computes $\lambda_1$ by the QR method
     ([`jaxwheel.lyapunov_spectrum`][], over `exponent_time` seconds from the end of
     the section run, renormalised every `interval`) to tell chaos from a torus.
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][] (leaves may be batched, broadcast
+        against `x0`) or an [`jaxwheel.AbstractFilippovSystem`][].
+    - `x0`: initial state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`; each is
+        run with its mirror $-x_0$.
+    - `transient`: time integrated before the section points are recorded [s].
+    - `n_points`: section points collected per orbit (after the transient).
+    - `exponent_time`: averaging time of the Lyapunov exponents [s].
+    - `interval`: renormalisation interval of the QR method [s].
+    - `rtol`, `atol`: tolerances of every integration; the cluster tolerance follows
+        `rtol`.
+    - `amplitude_tol`: stationary below this $y$ amplitude [m] of the section points.
+    - `zero_tol`, `confidence`: chaotic when $\lambda_1 >$ `zero_tol` +
+        `confidence` $\sigma$ (as in [`jaxwheel.classify_points`][]).
+    - `solver`: the [`jaxwheel.EventDrivenSolver`][] of every integration.
 
     **Returns:** a [`jaxwheel.Classification`][] with the batch shape of `x0` and the
     parameters broadcast.

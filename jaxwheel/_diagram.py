@@ -72,6 +72,18 @@ class BifurcationDiagram(eqx.Module):
     - `classification`: a [`jaxwheel.Classification`][] with batch shape
         `(ndir, nval, nic)`, or `None` if the diagram was not classified (see
         [`jaxwheel.classify_diagram`][]).
+
+    **Example:**
+
+    ```python
+    diag = jw.diagram(jw.WheelsetParams(), jnp.linspace(50.0, 60.0, 41))
+    diag.points.shape  # (2, 41, 2, 40, 4): up/down, values, x0 and -x0, samples
+    up = diag.directions.index("up")
+    y = diag.points[up, :, 0, :, 0]  # y of the section points from x0, sweeping up
+    diag.segments()  # [(50.0, ..., "symmetric period-1"), ...]
+    diag.save("diagram.nc")
+    same = jw.BifurcationDiagram.load("diagram.nc")
+    ```
     """
 
     values: Float[Array, " nval"]
@@ -90,8 +102,19 @@ class BifurcationDiagram(eqx.Module):
     classification: Classification | None = None
 
     def to_xarray(self):
-        """The diagram as an `xarray.Dataset` (dims direction, value, ic, sample,
-        component), with the parameters and tolerances as attributes."""
+        """The diagram as an `xarray.Dataset` (dims direction, the swept parameter,
+        ic, sample, component), with the parameters and tolerances as attributes.
+
+        **Returns:** an `xarray.Dataset` with the data variables `points`,
+        `num_points`, `final_states`, `result`, `final_times`, `x0` and, when
+        classified, the [`jaxwheel.Classification`][] fields `kind`, `period`,
+        `num_clusters`, `symmetry`, `largest_exponent`, `exponent_stderr`,
+        `curve_violations`, `mirror_distance` (codes explained in the attributes
+        `kind_codes`, `symmetry_codes`). The value dimension is named after the
+        swept parameter (e.g. `speed`) and is a coordinate, as are `direction` and
+        `component` (`y`, `ydot`, `psi`, `psidot`); the attributes hold `parameter`,
+        `transient`, `rtol`, `atol` and every other parameter as `param_<name>`.
+        """
         import xarray as xr
 
         attrs = {
@@ -134,12 +157,30 @@ class BifurcationDiagram(eqx.Module):
         )
 
     def save(self, path) -> None:
-        """Write the diagram to a netCDF file (see `to_xarray`)."""
+        """Write the diagram to a netCDF file (see `to_xarray`).
+
+        **Arguments:**
+
+        - `path`: the file to write (a `str` or path-like; overwritten), through
+            `xarray.Dataset.to_netcdf` and whichever netCDF engine xarray finds.
+
+        **Returns:** `None`.
+        """
         self.to_xarray().to_netcdf(path)
 
     @classmethod
     def load(cls, path) -> "BifurcationDiagram":
-        """Read a diagram written by `save`."""
+        r"""Read a diagram written by `save`.
+
+        **Arguments:**
+
+        - `path`: a netCDF file written by [`jaxwheel.BifurcationDiagram.save`][].
+
+        **Returns:** the [`jaxwheel.BifurcationDiagram`][], its classification
+        included when one was saved (its `confidence` recomputed as
+        $\lambda_1/\sigma$). The swept field of `base` is set to the first grid
+        value (the file does not keep the original one).
+        """
         import xarray as xr
 
         with xr.open_dataset(path) as ds:
@@ -167,7 +208,14 @@ class BifurcationDiagram(eqx.Module):
 
     def kinds(self) -> list[list[str]]:
         """The classification in words, `[direction][value]` for the first initial
-        state (e.g. `"symmetric period-1"`); empty if not classified."""
+        state (e.g. `"symmetric period-1"`); empty if not classified.
+
+        **Returns:** a list with one list of strings per direction (in the order of
+        `directions`), one string per grid value: `"stationary"`, `"period-k"`,
+        `"quasi-periodic"`, `"chaotic"` or `"undecided"`, prefixed by `"symmetric"`
+        or `"asymmetric"` where the symmetry is known; `[]` if the diagram was not
+        classified.
+        """
         if self.classification is None:
             return []
         c = jax.tree_util.tree_map(np.asarray, self.classification)
@@ -178,7 +226,18 @@ class BifurcationDiagram(eqx.Module):
 
     def segments(self, direction: int = 0) -> list[tuple[float, float, str]]:
         """Runs of grid values with one classification, `(first, last, words)`, for
-        the first initial state of `directions[direction]`."""
+        the first initial state of `directions[direction]`.
+
+        **Arguments:**
+
+        - `direction`: the index of the sweep direction in `directions` (an int, not
+            its name: `diag.directions.index("down")`).
+
+        **Returns:** a list of `(first, last, words)`: the first and last grid values
+        (floats) of each run of consecutive values with the same words of
+        [`jaxwheel.BifurcationDiagram.kinds`][], in increasing order; `[]` if the
+        diagram was not classified.
+        """
         kinds = self.kinds()
         if not kinds:
             return []
@@ -585,6 +644,26 @@ def classify_diagram(
     $|\lambda_1|$ is within that margin and the points lie on a closed curve. Those
     runs go in chunks of `chunk_size` lanes with a progress bar, each finished chunk
     saved in `checkpoint` if given.
+
+    **Arguments:**
+
+    - `diag`: a [`jaxwheel.BifurcationDiagram`][] (classified or not: the
+        classification is recomputed).
+    - `exponents`: compute the largest Lyapunov exponent of the runs that are
+        neither stationary nor periodic (and finished normally), to tell chaos from a
+        torus; without it those runs are quasi-periodic when their points lie on a
+        closed curve, else undecided.
+    - `exponent_time`: averaging time of each exponent [s], from the run's final
+        state.
+    - `interval`: renormalisation interval of the QR method [s].
+    - `amplitude_tol`: stationary below this $y$ amplitude [m] of the section points.
+    - `zero_tol`, `confidence`: chaotic when $\lambda_1 >$ `zero_tol` + `confidence`
+        $\sigma$ (as in [`jaxwheel.classify_points`][]).
+    - `solver`: of the exponents' integrations (at the diagram's `rtol`, `atol`).
+    - `chunk_size`: lanes per compiled call of the exponents.
+    - `progress`: show a progress bar over the chunks of exponents.
+    - `checkpoint`: a directory where each finished chunk of exponents is saved; a
+        later call with the same runs and options resumes from it.
 
     **Returns:** the diagram with its `classification` field set.
 

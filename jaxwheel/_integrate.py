@@ -64,6 +64,14 @@ class EventDrivenSolver(eqx.Module):
         the steps grow by `factormax` each time, and anything carried along without
         error control (tangents of `jax.jvp`, a perturbation) leaves the explicit
         stability region $|h\lambda| \lesssim 3.3$ (Dopri5) of the fast modes.
+
+    **Example:**
+
+    ```python
+    import diffrax
+    solver = jw.EventDrivenSolver(diffrax.Tsit5(), event_samples=16, dtmax=0.01)
+    traj = jw.simulate(jw.WheelsetParams(), [0.01, 0, 0, 0], 5.0, solver=solver)
+    ```
     """
 
     solver: diffrax.AbstractAdaptiveSolver = diffrax.Dopri5()
@@ -88,7 +96,31 @@ class EventDrivenSolver(eqx.Module):
 class GeneralSection(eqx.Module):
     r"""A linear Poincare section $h(x) = c\cdot x - d = 0$ crossed in `direction`
     (+1: $h$ increasing, -1: decreasing, 0: both). Recording it does not change the
-    dynamics."""
+    dynamics.
+
+    $$h(x) = c\cdot x - d$$
+
+    A crossing is located on the step's dense output as an event is (a sign change
+    of $h$ between the solver's `event_samples` points, then Newton), at most one per
+    step; the steps are not cut there.
+
+    **Fields:**
+
+    - `normal`: $c$, shape `(4,)`, in the state's units `[y, ydot, psi, psidot]`;
+        one section for all lanes.
+    - `offset`: $d$, a scalar (default 0).
+    - `direction`: +1 (crossings with $h$ increasing, the default), -1 (decreasing)
+        or 0 (both).
+
+    **Example** (the section $\{y = 0\}$ crossed with $\dot y > 0$):
+
+    ```python
+    section = jw.GeneralSection(normal=jnp.array([1.0, 0.0, 0.0, 0.0]), direction=1)
+    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                      transient=5.0, n_points=4, section=section)
+    sec.points[:, 1], sec.return_times  # ydot at y = 0; the period 0.194 s
+    ```
+    """
 
     normal: Any
     offset: Any = 0.0
@@ -142,13 +174,21 @@ def _stack(x):
     return jnp.stack(x, axis=-1)
 
 
-def _find_event(value, thetas, start_value, iterations):
-    """First zero of `value` (positive at the start) in a step sampled at `thetas`:
-    returns whether there is one and its local time."""
+def _find_event(value, thetas, start_value, iterations, accept):
+    """First zero of `value` (positive at the start) in an accepted step sampled at
+    `thetas`: returns whether there is one and its local time (the step's end if
+    not)."""
     g = lax.stop_gradient(jax.vmap(value)(thetas))
     g = g.at[0].set(start_value)  # the step starts exactly at the state it was given
     has, k = _first_sign_change(g[:-1], g[1:])
-    theta = _locate(value, thetas[k], thetas[k + 1], g[k], g[k + 1], iterations)
+    has = has & accept
+    # Most steps have no event in any lane: the root find runs only when one has
+    # (an unbatched predicate, so a real branch under vmap, not a select).
+    theta = lax.cond(
+        eqxi.unvmap_any(has),
+        lambda: _locate(value, thetas[k], thetas[k + 1], g[k], g[k + 1], iterations),
+        lambda: thetas[-1],
+    )
     return has, theta
 
 
@@ -184,7 +224,33 @@ def _locate(fun, ta, tb, ga, gb, iterations):
 
 def initial_mode(x0, params: WheelsetParams):
     r"""Mode of the wheelset at the start: $\operatorname{sign}(\dot y)$ off
-    $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$."""
+    $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$.
+
+    $$s_0 = \begin{cases} \operatorname{sign}\dot y & \dot y \ne 0,\\
+      0 & \dot y = 0,\ |R| < F_s,\\
+      \operatorname{sign}(-R) & \dot y = 0,\ |R| \ge F_s,\end{cases}\qquad
+      R = 2F_y + 2K_s y$$
+
+    This is the mode [`jaxwheel.simulate`][] and the other solvers start in.
+
+    **Arguments:**
+
+    - `x0`: state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][] (leaves broadcast against `x0`'s
+        batch shape).
+
+    **Returns:** the mode, an int32 array (the batch shape of `x0` broadcast with the
+    parameters'): +1 ($\dot y > 0$), -1 ($\dot y < 0$) or 0 (stick).
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=50.0)
+    jw.initial_mode([0.0, 0.1, 0.0, 0.0], p)  # 1: off Sigma, ydot > 0
+    jw.initial_mode([0.0, 0.0, 0.0, 0.0], p)  # 0: R = 0 < F_s, stuck
+    jw.initial_mode([0.01, 0.0, 0.0, 0.0], p)  # -1: R = 2 K_s y = 2e4 N > F_s
+    ```
+    """
     x0 = jnp.asarray(x0)
     system = WheelsetSystem(Coefficients.of(params))
     return start_mode(system, tuple(x0[..., i] for i in range(4)))
@@ -319,22 +385,41 @@ def _lane_step(
             lane.mode == 0, system.stick_bound - jnp.abs(r), slide_value(s)
         )
 
-    r0 = system.switching_force(lane.x)
-    start_stick = jnp.where(
-        lane.mode == 0, system.stick_bound - jnp.abs(r0), modef * lane.x[1]
-    )
+    def find_stick():
+        r0 = system.switching_force(lane.x)
+        start = jnp.where(
+            lane.mode == 0, system.stick_bound - jnp.abs(r0), modef * lane.x[1]
+        )
+        return _find_event(stick_value, thetas, start, alg.root_iterations, accept)
+
     has_event, theta_event = lax.cond(
         any_stick,
-        lambda: _find_event(stick_value, thetas, start_stick, alg.root_iterations),
+        find_stick,
         lambda: _find_event(
-            slide_value, thetas, modef * lane.x[1], alg.root_iterations
+            slide_value, thetas, modef * lane.x[1], alg.root_iterations, accept
         ),
     )
-    has_event = has_event & accept
     theta_event = jnp.where(has_event, theta_event, dt)
-    x_event = interp.evaluate(theta_event)
-    x_event = (x_event[0], jnp.zeros_like(x_event[1]), *x_event[2:])
-    mode_after, kind, f_event = system.after_event(x_event, lane.mode)
+
+    def at_event():
+        x = interp.evaluate(theta_event)
+        x = (x[0], jnp.zeros_like(x[1]), *x[2:])
+        return (x, *system.after_event(x, lane.mode))
+
+    def no_event():
+        # placeholders of the same structure, masked by has_event below
+        _, mode_shape, kind_shape, _ = jax.eval_shape(at_event)
+        return (
+            (y1[0], jnp.zeros_like(y1[1]), *y1[2:]),
+            lane.mode.astype(mode_shape.dtype),
+            jnp.zeros(kind_shape.shape, kind_shape.dtype),
+            f1,
+        )
+
+    # the event state's creep forces and new field, only in steps with an event
+    x_event, mode_after, kind, f_event = lax.cond(
+        eqxi.unvmap_any(has_event), at_event, no_event
+    )
 
     theta_end = jnp.where(has_event, theta_event, dt)
     t_new = lane.t + theta_end
@@ -399,13 +484,17 @@ def _lane_step(
             ks = jnp.argmax(crossing)
             sign = jnp.where(up[ks], -1.0, 1.0)  # the bracket must go from + to -
             sec_fun = lambda s: sign * height(interp.evaluate(s))  # noqa: E731
-            theta_hit = _locate(
-                sec_fun,
-                sthetas[ks],
-                sthetas[ks + 1],
-                sign * h[ks],
-                sign * h[ks + 1],
-                alg.root_iterations,
+            theta_hit = lax.cond(
+                eqxi.unvmap_any(hit),
+                lambda: _locate(
+                    sec_fun,
+                    sthetas[ks],
+                    sthetas[ks + 1],
+                    sign * h[ks],
+                    sign * h[ks + 1],
+                    alg.root_iterations,
+                ),
+                lambda: sthetas[-1],
             )
             t_hit = lane.t + theta_hit
             x_hit = _stack(interp.evaluate(theta_hit))

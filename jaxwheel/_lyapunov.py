@@ -83,6 +83,16 @@ class LyapunovSpectrum(eqx.Module):
         there.
     - `result`: a [`jaxwheel.RESULTS`][] per orbit; where an interval failed
         (non-finite state, or a limit of the integrator) the exponents are NaN.
+
+    **Example:**
+
+    ```python
+    spec = jw.lyapunov_spectrum(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                                transient=50.0, time=50.0)
+    spec.exponents, spec.stderr  # (4,) each, 1/s
+    resolved = spec.exponents > spec.resolution  # the others are below rounding
+    lam1_t = spec.running[:, 0]  # lambda_1 against spec.times, for convergence
+    ```
     """
 
     exponents: Float[Array, "*batch k"]
@@ -114,6 +124,16 @@ class LargestExponent(eqx.Module):
         is too close to the integration noise for the estimate to be trusted
         (tighten the tolerances or enlarge $d_0$). A Python warning is issued too.
     - `x_final`, `result`: as in `LyapunovSpectrum`.
+
+    **Example:**
+
+    ```python
+    le = jw.largest_lyapunov_exponent(jw.WheelsetParams(speed=50.0),
+                                      [0.01, 0, 0, 0], transient=50.0, time=50.0)
+    le.exponent, le.stderr  # lambda_1 [1/s] and its standard error
+    le.running, le.times  # the running estimate, for convergence plots
+    le.noise_bound, le.noise_limited  # how far integration noise can move it
+    ```
     """
 
     exponent: Float[Array, "*batch"]
@@ -424,6 +444,17 @@ def flow_largest_exponent(
     - `noise_ratio`: flag (and warn) when $d_0 <$ `noise_ratio` $\cdot\,\eta$.
 
     **Returns:** a [`jaxwheel.LargestExponent`][].
+
+    **Example** (a linear flow with exponents 0.3 and -1; it maps any leading axes,
+    the pair's included):
+
+    ```python
+    def flow(x, dt):
+        return x * jnp.exp(jnp.array([0.3, -1.0]) * dt)
+
+    le = jw.flow_largest_exponent(flow, jnp.ones(2), time=10.0, transient=10.0)
+    # le.exponent: 0.3 (to 1e-8); le.noise is NaN (no noise method, no `noise`)
+    ```
     """
     _check_times(time, interval)
     _check_transient(transient)
@@ -489,6 +520,35 @@ class FilippovFlow(eqx.Module):
     fast modes ($|h\lambda| \approx 3.3$ for Dopri5), and the tangents blow up while
     the state stays put. On a moving orbit the state's own error keeps the steps
     inside that limit.
+
+    $$\varphi(x_0, \Delta t) = x(\Delta t),\qquad \dot x = f_{s(t)}(x),\quad
+      x(0) = x_0$$
+
+    **Fields:**
+
+    - `system`: a [`jaxwheel.WheelsetParams`][] (leaves may be batched, broadcast
+        against the states) or an [`jaxwheel.AbstractFilippovSystem`][].
+    - `solver`: the [`jaxwheel.EventDrivenSolver`][] of each integration.
+    - `rtol`, `atol`, `max_steps`, `max_events`: of each [`jaxwheel.simulate`][]
+        call.
+    - `max_step`: the largest step [s], or `None` (the solver's own `dtmax`); the
+        smaller of the two applies.
+
+    Called as `flow(x, dt)`: `x` of shape `(*batch, 4)`, `dt` a Python float (the
+    time of flight, concrete); returns the states `dt` later, same shape.
+    Differentiable in forward mode (`jax.jvp`, `jax.jacfwd`). Its `noise(x)` gives
+    the integration noise [`jaxwheel.flow_largest_exponent`][] compares the
+    separation with.
+
+    **Example:**
+
+    ```python
+    flow = jw.FilippovFlow(jw.WheelsetParams(speed=50.0), max_step=2e-3)
+    x0 = jnp.array([0.01, 0.0, 0.0, 0.0])
+    x1 = flow(x0, 0.5)
+    jac = jax.jacfwd(lambda x: flow(x, 0.5))(x0)  # saltation terms included
+    spec = jw.flow_lyapunov_spectrum(flow, x0, time=5.0, num_exponents=2)
+    ```
     """
 
     system: WheelsetParams | AbstractFilippovSystem
@@ -524,7 +584,16 @@ class FilippovFlow(eqx.Module):
         return jnp.where(ok[..., None], traj.x_final, jnp.nan)
 
     def noise(self, x):
-        """Norm of the per-component tolerance $\\mathrm{atol} + \\mathrm{rtol}|x|$."""
+        r"""Norm of the per-component tolerance $\mathrm{atol} + \mathrm{rtol}|x|$.
+
+        $$\eta(x) = \bigl|\mathrm{atol} + \mathrm{rtol}\,|x|\bigr|_2$$
+
+        **Arguments:**
+
+        - `x`: state(s), shape `(*batch, n)`.
+
+        **Returns:** $\eta$, shape `*batch` (the Euclidean norm over the last axis).
+        """
         return jnp.linalg.norm(self.atol + self.rtol * jnp.abs(x), axis=-1)
 
 
@@ -619,7 +688,36 @@ def largest_lyapunov_exponent(
     factor 10 of a separation of 1e-6, hence the tighter default here (a warning and
     `noise_limited` say when the two come close).
 
+    **Arguments:**
+
+    - `params`: [`jaxwheel.WheelsetParams`][] (leaves may be batched: one lane each)
+        or an [`jaxwheel.AbstractFilippovSystem`][].
+    - `x0`: initial state `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
+    - `time`: averaging time after the transient [s].
+    - `transient`: time integrated first (the pair too) [s].
+    - `interval`: renormalisation interval [s] (0.5 s as in the paper).
+    - `separation`: $d_0$, the distance of the second orbit (Euclidean norm in SI
+        state units).
+    - `rtol`, `atol`: tolerances of each interval's [`jaxwheel.simulate`][] (tight
+        by default: they set the noise $\eta$).
+    - `noise_ratio`: flag (and warn) when $d_0 <$ `noise_ratio` $\cdot\,\eta$.
+    - `solver`, `max_steps`, `max_events`: of each interval's integration.
+    - `max_step`: the largest integration step, as in
+        [`jaxwheel.lyapunov_spectrum`][] (`None`: 2 ms for the wheelset).
+    - `batches`, `throw`: as in [`jaxwheel.flow_lyapunov_spectrum`][].
+
     **Returns:** a [`jaxwheel.LargestExponent`][] (1/s).
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=50.0)
+    le = jw.largest_lyapunov_exponent(p, [0.01, 0, 0, 0], transient=50.0, time=50.0)
+    le.exponent  # about 0: the period-1 hunting cycle
+    loose = jw.largest_lyapunov_exponent(p, [0.01, 0, 0, 0], time=10.0,
+                                         rtol=1e-7, atol=1e-7)
+    loose.noise_limited  # True, with a RuntimeWarning: d0 = 1e-6 is within 100 eta
+    ```
     """
     flow = _filippov_flow(params, solver, rtol, atol, max_steps, max_events, max_step)
     return flow_largest_exponent(

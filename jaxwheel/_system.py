@@ -49,14 +49,47 @@ class AbstractFilippovSystem(eqx.Module):
 
     @abc.abstractmethod
     def field(self, x: tuple, mode) -> tuple:
-        """The smooth field of mode `mode` (a float +1, -1 or 0)."""
+        r"""The smooth field of mode `mode` (a float +1, -1 or 0).
+
+        $$\dot x = f_s(x),\qquad s \in \{+1, -1, 0\}$$
+
+        **Arguments:**
+
+        - `x`: the state as a tuple of its four components $(x_1, x_2, x_3, x_4)$,
+            each an array of the same shape (a scalar per lane in the integrator).
+        - `mode`: $s$, a float array: +1 or -1 (the side $\operatorname{sign}x_2$
+            of $\Sigma$) or 0 (stick).
+
+        **Returns:** the tuple $(\dot x_1, \dot x_2, \dot x_3, \dot x_4)$ of the
+        mode's field at `x`; in stick mode its $\dot x_2$ (and the derivatives of
+        whatever the sticking freezes) must be 0.
+        """
 
     @abc.abstractmethod
     def switching_force(self, x: tuple):
-        """$R(x)$: every force on $x_2$ but the friction, at $x_2 = 0$."""
+        r"""$R(x)$: every force on $x_2$ but the friction, at $x_2 = 0$, with the sign
+        of a force opposing $x_2$: on side $s$ the field's $\dot x_2$ is proportional
+        to $-R - sF$, $F$ the friction magnitude.
+
+        **Arguments:**
+
+        - `x`: the state as a tuple of its four components (called with $x_2 = 0$ on
+            $\Sigma$, and along a stick phase).
+
+        **Returns:** $R$ at `x`, an array of the components' shape. The friction
+        holds the motion while $|R| < F_s$ (`stick_bound`); for the wheelset
+        $R = 2F_y + 2K_s y$, the force the dampers must balance.
+        """
 
     def after_event(self, x: tuple, mode):
-        """Apply the rules at an event state `x` reached in `mode`.
+        r"""Apply the rules at an event state `x` reached in `mode`.
+
+        **Arguments:**
+
+        - `x`: the event state on $\Sigma$, a tuple of the four components with
+            $x_2 = 0$ exactly.
+        - `mode`: the mode the event was reached in, an int array (+1 or -1: an
+            arrival on $\Sigma$ from that side; 0: the end of a stick phase).
 
         **Returns:** `(new_mode, kind, field)`: the mode entered (int), the
         [`jaxwheel.SigmaKind`][] of the event, and the new mode's field at `x`.
@@ -92,12 +125,36 @@ def start_mode(system: AbstractFilippovSystem, x: tuple):
 
 
 class WheelsetSystem(AbstractFilippovSystem):
-    """The wheelset of MODEL.md as a Filippov system (built from `Coefficients`)."""
+    r"""The wheelset of MODEL.md as a Filippov system (built from `Coefficients`).
+
+    The state is $x = (y, \dot y, \psi, \dot\psi)$, the fields are those of
+    [`jaxwheel.mode_field`][], $R = 2F_y + 2K_s y$ and $F_s$ the static friction.
+    This is what [`jaxwheel.simulate`][] and the other solvers build (one lane per
+    parameter set) when given a [`jaxwheel.WheelsetParams`][].
+
+    **Fields:**
+
+    - `coefficients`: the parameters as the equations of motion use them, a
+        `Coefficients` made by `Coefficients.of(params)` (in `jaxwheel._coefficients`,
+        not exported).
+
+    **Example:**
+
+    ```python
+    from jaxwheel._coefficients import Coefficients
+    p = jw.WheelsetParams(speed=50.0)
+    system = jw.WheelsetSystem(Coefficients.of(p))
+    x = tuple(jnp.array(c) for c in (0.01, 0.0, 0.0, 0.0))
+    system.switching_force(x), system.stick_bound  # R = 2 K_s y = 2e4 N, F_s = 1200 N
+    traj = jw.simulate(system, [0.01, 0, 0, 0], 2.0)  # the same run as with p
+    ```
+    """
 
     coefficients: Coefficients
 
     @property
     def stick_bound(self):
+        """$F_s$, the static friction force [N] (`coefficients.static_friction`)."""
         return self.coefficients.static_friction
 
     def field(self, x, mode):

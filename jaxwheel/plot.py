@@ -19,7 +19,24 @@ def plot_hopf_sweep(
     first Lyapunov coefficient $l_1$ (with its zero line and any sign changes marked).
     Fig. 23/24 of Zhang, True & Dai (2018) for a conicity sweep.
 
+    **Arguments:**
+
+    - `sweep`: a [`jaxwheel.HopfSweep`][] (from [`jaxwheel.hopf_sweep`][] or
+        [`jaxwheel.conicity_study`][]).
+    - `xlabel`: label of the swept parameter's axis (default: the conicity's).
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+
     **Returns:** the figure (save it with `fig.savefig(path)`).
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_hopf_sweep
+    sweep = jw.hopf_sweep(jw.WheelsetParams(), jnp.linspace(0.5e6, 2.0e6, 16),
+                          where=lambda p: p.spring_stiffness)
+    fig = plot_hopf_sweep(sweep, xlabel="spring stiffness $K_s$ [N/m]")
+    fig.savefig("hopf_ks.png")
+    ```
     """
     value = np.asarray(sweep.value)
     speed = np.asarray(sweep.speed)
@@ -41,7 +58,25 @@ def plot_hopf_sweep(
 
 
 def plot_conicity_study(sweep: HopfSweep, *, fig: Figure | None = None) -> Figure:
-    """[`jaxwheel.plot.plot_hopf_sweep`][] labelled for a conicity sweep."""
+    r"""[`jaxwheel.plot.plot_hopf_sweep`][] labelled for a conicity sweep: $V_H$ and
+    $l_1$ against the conicity $\lambda$ (Fig. 23/24 of Zhang, True & Dai 2018).
+
+    **Arguments:**
+
+    - `sweep`: a [`jaxwheel.HopfSweep`][] in the conicity (from
+        [`jaxwheel.conicity_study`][]).
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+
+    **Returns:** the figure.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_conicity_study
+    sweep = jw.conicity_study(jw.WheelsetParams(), jnp.linspace(0.02, 0.5, 49))
+    plot_conicity_study(sweep).savefig("conicity.png")
+    ```
+    """
     return plot_hopf_sweep(sweep, xlabel=r"conicity $\lambda$", fig=fig)
 
 
@@ -57,7 +92,28 @@ def plot_branch(
     dashed, folds as squares and Hopf points as circles (wheelset state labels when
     the state has 4 components).
 
+    **Arguments:**
+
+    - `branch`: a [`jaxwheel.Branch`][] (from [`jaxwheel.continuation`][] or
+        [`jaxwheel.boundary_branch`][]); its first `num_points` points are drawn.
+    - `component`: the index of the state component on the vertical axis.
+    - `ax`: the `matplotlib.axes.Axes` to draw into (default: those of a new
+        `Figure`, reachable as `ax.figure`).
+    - `xlabel`: label of the parameter's axis.
+    - `ylabel`: label of the component's axis (default: the wheelset state's name
+        and unit for a 4-component state, else $x_k$).
+
     **Returns:** the axes.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_branch
+    branch = jw.boundary_branch(jw.WheelsetParams(speed=35.0),
+                                parameter_bounds=(35.0, 65.0))
+    ax = plot_branch(branch, component=2, xlabel="speed $V$ [m/s]")
+    ax.figure.savefig("branch.png")  # stable up to the Hopf point at 44.38 m/s
+    ```
     """
     if ax is None:
         ax = Figure(layout="constrained").subplots()
@@ -110,7 +166,29 @@ def plot_diagram(
     period-1, period-$k > 1$, quasi-periodic, chaotic, undecided; asymmetric
     attractors (one of a mirror pair) hatched.
 
+    **Arguments:**
+
+    - `diag`: a [`jaxwheel.BifurcationDiagram`][] (from [`jaxwheel.diagram`][] or
+        [`jaxwheel.BifurcationDiagram.load`][]).
+    - `component`: the index of the section state's component on the vertical axis
+        (0: $y$, 2: $\psi$, 3: $\dot\psi$; 1 is $\dot y = 0$ on the section).
+    - `colors`: one matplotlib colour per direction, in the order of
+        `diag.directions` (cycled if there are fewer).
+    - `markersize`: of the points.
+    - `kinds`: draw the strip of attractor types (when the diagram is classified).
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+
     **Returns:** the figure.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_diagram
+    diag = jw.diagram(jw.WheelsetParams(), jnp.linspace(50.0, 60.0, 41))
+    plot_diagram(diag).savefig("diagram.png")
+    plot_diagram(jw.BifurcationDiagram.load("diagram.nc"), component=2,
+                 kinds=False).savefig("diagram_psi.png")
+    ```
     """
     if fig is None:
         fig = Figure(figsize=(8.0, 4.5), layout="constrained")
@@ -236,7 +314,28 @@ def plot_section(
     points, *, x: int = 0, y: int = 2, fig: Figure | None = None, **kwargs
 ) -> Figure:
     r"""Poincare-section points, $x_1$ against $x_3$ by default (the paper's Figs.
-    8, 10, 11). `points` has shape `(..., 4)`; NaN rows are skipped."""
+    8, 10, 11). `points` has shape `(..., 4)`; NaN rows are skipped.
+
+    **Arguments:**
+
+    - `points`: section states, shape `(..., 4)` (e.g. `Section.points`, batched or
+        not: all lanes are drawn together).
+    - `x`, `y`: the indices of the components on the horizontal and vertical axes
+        (default $y$ and $\psi$).
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+    - `**kwargs`: passed to `Axes.scatter` (default marker size `s=3`).
+
+    **Returns:** the figure.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_section
+    sec = jw.poincare(jw.WheelsetParams(speed=60.0), [0.01, 0, 0, 0],
+                      transient=100.0, n_points=200)
+    plot_section(sec.points, y=3, color="C1").savefig("section.png")  # y, psidot
+    ```
+    """
     if fig is None:
         fig = Figure(figsize=(5.0, 4.5), layout="constrained")
     ax = fig.subplots()
@@ -252,7 +351,26 @@ def plot_section(
 
 def plot_phase_portrait(trajectory, *, fig: Figure | None = None, **kwargs) -> Figure:
     r"""Phase portraits of a [`jaxwheel.Trajectory`][] saved at times `ts`: $y$
-    against $\dot y$ and $\psi$ against $\dot\psi$ (the paper's Figs. 5, 6, 13)."""
+    against $\dot y$ and $\psi$ against $\dot\psi$ (the paper's Figs. 5, 6, 13).
+
+    **Arguments:**
+
+    - `trajectory`: a [`jaxwheel.Trajectory`][] with save times (`ts` given to
+        [`jaxwheel.simulate`][]); a batched one draws one curve per lane.
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+    - `**kwargs`: passed to `Axes.plot` (default line width `lw=0.6`).
+
+    **Returns:** the figure, with its two panels.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_phase_portrait
+    traj = jw.simulate(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0], 5.0,
+                       ts=jnp.linspace(0.0, 5.0, 501))
+    plot_phase_portrait(traj, color="k").savefig("phase.png")
+    ```
+    """
     if fig is None:
         fig = Figure(figsize=(10.0, 4.5), layout="constrained")
     axes = fig.subplots(1, 2)

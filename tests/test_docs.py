@@ -24,17 +24,7 @@ FUNCTIONS = {n: o for n, o in PUBLIC.items() if callable(o) and not inspect.iscl
 # on a listed name that no longer needs to be here, so the list only shrinks).
 KNOWN_MISSING = {
     "jaxwheel.bifurcation_name": {"Arguments", "Returns"},
-    "jaxwheel.classify_attractor": {"Arguments"},
-    "jaxwheel.classify_diagram": {"Arguments"},
-    "jaxwheel.initial_mode": {"Arguments", "Returns"},
-    "jaxwheel.largest_lyapunov_exponent": {"Arguments"},
-    "jaxwheel.plot.plot_branch": {"Arguments"},
-    "jaxwheel.plot.plot_conicity_study": {"Arguments", "Returns"},
     "jaxwheel.plot.plot_cycle_branch": {"Arguments", "Returns"},
-    "jaxwheel.plot.plot_diagram": {"Arguments"},
-    "jaxwheel.plot.plot_hopf_sweep": {"Arguments"},
-    "jaxwheel.plot.plot_phase_portrait": {"Arguments", "Returns"},
-    "jaxwheel.plot.plot_section": {"Arguments", "Returns"},
 }
 
 _ARGUMENTS = re.compile(r"^\s*(\*\*Arguments:?\*\*|Arguments:?\s*$)", re.MULTILINE)
