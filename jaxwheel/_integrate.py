@@ -174,6 +174,14 @@ def _stack(x):
     return jnp.stack(x, axis=-1)
 
 
+def _write(buffer, index, take, value):
+    """`buffer[index] = value` where `take`. Lanes that do not write pass an
+    out-of-range index, which the scatter drops: a read-select-write of the row
+    would touch every lane's buffer at every step (most steps record nothing),
+    and at hundreds of lanes those cache misses cost more than the step."""
+    return buffer.at[jnp.where(take, index, buffer.shape[0])].set(value, mode="drop")
+
+
 def _find_event(value, thetas, start_value, iterations, accept):
     """First zero of `value` (positive at the start) in an accepted step sampled at
     `thetas`: returns whether there is one and its local time (the step's end if
@@ -434,7 +442,7 @@ def _lane_step(
             tj = save_ts[j]
             take = accept & (save_index < opts.num_saves) & (tj <= t_new)
             val = _stack(interp.evaluate(jnp.clip(tj - lane.t, 0.0, theta_end)))
-            save_ys = save_ys.at[j].set(jnp.where(take, val, save_ys[j]))
+            save_ys = _write(save_ys, j, take, val)
             save_index = save_index + take.astype(save_index.dtype)
 
     # --- event record ---
@@ -448,10 +456,10 @@ def _lane_step(
     )
     if opts.record_events:
         i = jnp.minimum(lane.num_events, opts.max_events - 1)
-        ev_t = ev_t.at[i].set(jnp.where(record, t_new, ev_t[i]))
-        ev_x = ev_x.at[i].set(jnp.where(record, x_event_arr, ev_x[i]))
-        ev_k = ev_k.at[i].set(jnp.where(record, kind, ev_k[i]))
-        ev_m = ev_m.at[i].set(jnp.where(record, mode_after, ev_m[i]))
+        ev_t = _write(ev_t, i, record, t_new)
+        ev_x = _write(ev_x, i, record, x_event_arr)
+        ev_k = _write(ev_k, i, record, kind)
+        ev_m = _write(ev_m, i, record, mode_after)
     num_events = lane.num_events + record.astype(lane.num_events.dtype)
 
     # --- Poincare section ---
@@ -500,9 +508,9 @@ def _lane_step(
             x_hit = _stack(interp.evaluate(theta_hit))
         counted = hit & (t_hit >= transient) & (sec_n < opts.num_sections)
         i = jnp.minimum(sec_n, opts.num_sections - 1)
-        sec_x = sec_x.at[i].set(jnp.where(counted, x_hit, sec_x[i]))
-        sec_t = sec_t.at[i].set(jnp.where(counted, t_hit, sec_t[i]))
-        sec_r = sec_r.at[i].set(jnp.where(counted, t_hit - sec_last, sec_r[i]))
+        sec_x = _write(sec_x, i, counted, x_hit)
+        sec_t = _write(sec_t, i, counted, t_hit)
+        sec_r = _write(sec_r, i, counted, t_hit - sec_last)
         sec_n = sec_n + counted.astype(sec_n.dtype)
         sec_last = jnp.where(hit, t_hit, sec_last)
 

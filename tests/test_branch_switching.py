@@ -89,22 +89,24 @@ def _special(twist, kind):
     return branch, branch.special
 
 
+def _switched(twist, kind):
+    """The old branch, its special point, the switched orbit and the new branch
+    continued to mu = 0.02."""
+    branch, special = _special(twist, kind)
+    (point,) = special
+    new = jw.switch_branch(point, where=_mu)
+    up = jw.continue_cycles(new, where=_mu, parameter_bounds=(0.0, 0.02))
+    return branch, point, new, up
+
+
 @pytest.fixture(scope="module")
 def doubling():
-    branch, special = _special(1.0, CycleBifurcation.PERIOD_DOUBLING)
-    (pd,) = special
-    doubled = jw.switch_branch(pd, where=_mu)
-    up = jw.continue_cycles(doubled, where=_mu, parameter_bounds=(0.0, 0.02))
-    return branch, pd, doubled, up
+    return _switched(1.0, CycleBifurcation.PERIOD_DOUBLING)
 
 
 @pytest.fixture(scope="module")
 def breaking():
-    branch, special = _special(0.0, CycleBifurcation.SYMMETRY_BREAKING)
-    (sb,) = special
-    asym = jw.switch_branch(sb, where=_mu)
-    up = jw.continue_cycles(asym, where=_mu, parameter_bounds=(0.0, 0.02))
-    return branch, sb, asym, up
+    return _switched(0.0, CycleBifurcation.SYMMETRY_BREAKING)
 
 
 def _check_doubled(mu, points, period, mult):

@@ -17,6 +17,20 @@ P = jw.WheelsetParams()
 SMALL = dict(transient=30.0, samples=4, rtol=1e-10, atol=1e-10, progress=False)
 
 
+def _small_section(speed, x0):
+    """`jw.poincare` with the settings a SMALL diagram uses at each value."""
+    return jw.poincare(
+        P.replace(speed=speed),
+        x0,
+        transient=SMALL["transient"],
+        n_points=SMALL["samples"],
+        t_max=SMALL["transient"] + 10.0 + SMALL["samples"],
+        rtol=SMALL["rtol"],
+        atol=SMALL["atol"],
+        throw=False,
+    )
+
+
 @pytest.fixture(scope="module")
 def small_diagram():
     return jw.diagram(P, [40.0, 50.0], chunk_size=1, **SMALL)
@@ -46,16 +60,7 @@ def test_sweeps_reproduce_reference_states(small_diagram):
     down = d.directions.index("down")
     ends50 = np.asarray(d.final_states[down, 1])
     assert np.max(np.abs(ends50[1] + ends50[0])) > 1e-3  # they do differ
-    sec = jw.poincare(
-        P.replace(speed=40.0),
-        np.stack([-ends50[0], ends50[1]]),
-        transient=30.0,
-        n_points=4,
-        t_max=30.0 + 10.0 + 4.0,
-        rtol=1e-10,
-        atol=1e-10,
-        throw=False,
-    )
+    sec = _small_section(40.0, np.stack([-ends50[0], ends50[1]]))
     got = np.asarray(d.points[down, 0, 1])
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, np.asarray(sec.points[0]), atol=1e-8)
@@ -161,16 +166,7 @@ def test_classify_diagram_mirror_pairs_and_exponents(tmp_path, monkeypatch):
 def test_independent_equals_poincare():
     d = jw.diagram(P, [47.0, 55.0], directions=("independent",), **SMALL)
     for i, v in enumerate((47.0, 55.0)):
-        sec = jw.poincare(
-            P.replace(speed=v),
-            [[0.01, 0, 0, 0], [-0.01, 0, 0, 0]],
-            transient=30.0,
-            n_points=4,
-            t_max=30.0 + 10.0 + 4.0,
-            rtol=1e-10,
-            atol=1e-10,
-            throw=False,
-        )
+        sec = _small_section(v, [[0.01, 0, 0, 0], [-0.01, 0, 0, 0]])
         np.testing.assert_allclose(d.points[0, i], sec.points, atol=1e-8)
 
 
