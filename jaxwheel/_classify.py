@@ -579,6 +579,7 @@ def classify_attractor(
         sec.x_final[..., 0, :],
         time=exponent_time,
         interval=interval,
+        num_exponents=1,
         rtol=rtol,
         atol=atol,
         solver=solver,

@@ -44,7 +44,7 @@ from ._integrate import EventDrivenSolver
 from ._params import WheelsetParams
 from ._simulate import as_results, broadcast_inputs, maybe_throw, simulate
 from ._solution import RESULTS
-from ._system import AbstractFilippovSystem, start_mode
+from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 
 
 Flow = Callable[[Array, float], Array]
@@ -636,8 +636,9 @@ def lyapunov_spectrum(
     - `rtol`, `atol`, `solver`, `max_steps`, `max_events`: of each interval's
         [`jaxwheel.simulate`][].
     - `max_step`: the largest integration step (see [`jaxwheel.FilippovFlow`][]);
-        `None`: 2 ms for the wheelset (below the stability limit of its creep modes,
-        which a stuck state needs), unbounded for other systems.
+        `None`: 2 ms for the wheelset (`WheelsetParams` or `WheelsetSystem`; below
+        the stability limit of its creep modes, which a stuck state needs),
+        unbounded for other systems.
     - `batches`, `throw`: as in [`jaxwheel.flow_lyapunov_spectrum`][].
 
     **Returns:** a [`jaxwheel.LyapunovSpectrum`][] (exponents in 1/s).
@@ -734,7 +735,7 @@ def largest_lyapunov_exponent(
 
 
 def _filippov_flow(params, solver, rtol, atol, max_steps, max_events, max_step):
-    if max_step is None and isinstance(params, WheelsetParams):
+    if max_step is None and isinstance(params, (WheelsetParams, WheelsetSystem)):
         max_step = _WHEELSET_MAX_STEP
     if max_step is not None and not max_step > 0:
         raise ValueError(f"max_step must be > 0, got {max_step}.")

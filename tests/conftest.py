@@ -1,10 +1,22 @@
 import os
+import pathlib
+import tempfile
 
 import jax
 
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 jax.config.update("jax_enable_x64", True)
+
+# One persistent compilation cache for the whole run: the xdist workers and the
+# notebook kernels (tests/test_notebooks.py) reuse each other's compiled kernels
+# (the same shooting, section and tuning kernels recur across files). Fresh per run
+# (keyed by xdist's run id), so nothing carries over between runs.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID", f"pid{os.getpid()}")
+JAX_CACHE_DIR = pathlib.Path(tempfile.gettempdir()) / f"jaxwheel-test-cache-{_RUN}"
+JAX_CACHE_DIR.mkdir(exist_ok=True)
+jax.config.update("jax_compilation_cache_dir", str(JAX_CACHE_DIR))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 # The longest files first: with `-n auto --dist loadfile` each file runs on one

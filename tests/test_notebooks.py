@@ -1,12 +1,14 @@
 """Every notebook runs top to bottom from a fresh kernel in quick mode
 (`JAXWHEEL_QUICK=1`: lower resolutions and times, no figure files written). The
 numbers the notebooks print are checked by the library's own tests; here a failing
-cell fails the test. One persistent compilation cache serves all the kernels."""
+cell fails the test. The test run's persistent compilation cache (conftest.py)
+serves all the kernels."""
 
 import pathlib
 
 import nbformat
 import pytest
+from conftest import JAX_CACHE_DIR
 from nbclient import NotebookClient
 
 
@@ -27,16 +29,11 @@ def test_notebooks_exist():
         assert stem in names
 
 
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("jax_cache")
-
-
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path, monkeypatch, cache_dir):
+def test_notebook_runs(path, tmp_path, monkeypatch):
     monkeypatch.setenv("JAXWHEEL_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(cache_dir))
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(JAX_CACHE_DIR))
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     book = nbformat.read(path, as_version=4)
     client = NotebookClient(
