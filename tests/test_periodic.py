@@ -1,6 +1,7 @@
 """Periodic orbits, Floquet multipliers, cycle continuation, critical speed.
 
-Independent references: closed forms of a Stuart-Landau / Bautin oscillator run
+Independent references: closed forms of a Stuart-Landau / Bautin oscillator and of a
+piecewise-linear relay oscillator (cycle, return map and half map) run
 through the same shooting code as a Filippov system; MODEL.md's V = 50 cycle; the
 scipy DOP853 section sequences of `tests/data` (`scipy_reference.py`, 1e-12);
 central finite differences of the public `return_map` at rtol 1e-12; brute-force
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jaxtyping import Array
+from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 
 import jaxwheel as jw
 from jaxwheel._cli_periodic import register
@@ -122,6 +124,31 @@ def test_stuart_landau_and_bautin_fold_closed_forms():
     assert abs(float(fold.orbit.points[0, 0]) - np.sqrt(0.5)) < 1e-6
     assert abs(float(np.max(np.abs(fold.orbit.map_multipliers))) - 1) < 1e-6
     assert bool(branch.stable[0])
+
+
+def test_relay_cycle_and_return_map_closed_form():
+    # The planar piecewise-linear relay oscillator q'' + 2c q' + q = F sign(q')
+    # (tests/test_lyapunov.py: Relay, with the closed form derived there): every
+    # half-turn is a half-period pi/omega of a linear spiral about -+F, so the
+    # turning amplitude obeys A -> F + (A + F) e^{-rho} (then mirrored), fixed point
+    # A* = F coth(rho/2), period 2 pi/omega. Return map multipliers: e^{-2 rho}
+    # (amplitude), e^{-T}, e^{-2T} (the padding); the half map (half-turn, then the
+    # mirror x -> -x): e^{-rho}, -e^{-T/2}, -e^{-T}.
+    T = 2 * np.pi / OMEGA
+    orbit = periodic_orbit(Relay(C_RELAY, F_RELAY), [0.5 * A_STAR, 0.2, -0.1])
+    np.testing.assert_allclose(orbit.points[0], [A_STAR, 0.0, 0.0], atol=1e-9)
+    assert float(orbit.period) == pytest.approx(T, rel=1e-9)
+    # the map's Jacobian by forward mode through both switch times per period, at
+    # Shooting's rtol 1e-10: ~1e-6 relative (the issue's documented accuracy)
+    expected = [np.exp(-2 * RHO_RELAY), np.exp(-T), np.exp(-2 * T)]
+    np.testing.assert_allclose(
+        np.real(orbit.map_multipliers), expected, rtol=1e-6, atol=1e-9
+    )
+    assert bool(orbit.symmetric) and int(orbit.num_stick) == 0
+    half = [np.exp(-RHO_RELAY), -np.exp(-T / 2), -np.exp(-T)]
+    np.testing.assert_allclose(
+        np.real(orbit.half_map_multipliers), half, rtol=1e-6, atol=1e-9
+    )
 
 
 def test_v50_cycle_against_model_and_scipy(orbit50):
