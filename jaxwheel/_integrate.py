@@ -429,7 +429,7 @@ def _lane_step(
         eqxi.unvmap_any(has_event), at_event, no_event
     )
 
-    theta_end = jnp.where(has_event, theta_event, dt)
+    theta_end = theta_event  # the event time, or dt where there is none
     t_new = lane.t + theta_end
     x_new = tuple(jnp.where(has_event, a, b) for a, b in zip(x_event, y1))
     x_event_arr = _stack(x_event)
