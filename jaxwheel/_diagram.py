@@ -707,9 +707,7 @@ def classify_diagram(
                 "rtol": diag.rtol,
                 "atol": diag.atol,
                 "solver": repr(solver),
-                "params": {
-                    n: np.asarray(getattr(diag.base, n)).tolist() for n in field_names()
-                },
+                "params": _params_config(diag.base),
             },
         )
         starts = list(range(0, len(lanes), chunk_size))
@@ -775,8 +773,13 @@ def _config(base, values, x0, directions, run: _Run) -> dict:
         "atol": run.atol,
         "solver": repr(run.solver),
         "mirror_runs": "restart from the partner's mirror image",
-        "params": {n: np.asarray(getattr(base, n)).tolist() for n in field_names()},
+        "params": _params_config(base),
     }
+
+
+def _params_config(base: WheelsetParams) -> dict:
+    """The parameters as JSON, for a checkpoint's configuration."""
+    return {n: np.asarray(getattr(base, n)).tolist() for n in field_names()}
 
 
 class _Checkpoint:
