@@ -4,13 +4,15 @@ import jax.numpy as jnp
 
 from ._coefficients import _coefficients
 from ._custom_types import ArrayLike, Scalar
+from ._elementary import exp_nonpositive
 from ._params import WheelsetParams
 
 
 def sech(z: ArrayLike) -> Scalar:
     r"""$\operatorname{sech} z = 2e^{-|z|}/(1 + e^{-2|z|})$: overflow-free, NaN-free
-    derivative for any $z$ (the naive $1/\cosh z$ gives inf/inf in its gradient)."""
-    e = jnp.exp(-jnp.abs(z))
+    derivative for any $z$ (the naive $1/\cosh z$ gives inf/inf in its gradient).
+    One exponential: XLA would turn `jnp.exp(a) ** 2` into a second `exp(2a)`."""
+    e = exp_nonpositive(-jnp.abs(z))
     return 2 * e / (1 + e * e)
 
 

@@ -36,6 +36,7 @@ import jax.lax as lax
 import jax.numpy as jnp
 
 from ._coefficients import Coefficients
+from ._elementary import inverse_root
 from ._params import WheelsetParams
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
@@ -184,8 +185,8 @@ def _write(buffer, index, take, value):
 
 def _find_event(value, thetas, start_value, iterations, accept):
     """First zero of `value` (positive at the start) in an accepted step sampled at
-    `thetas`: returns whether there is one and its local time (the step's end if
-    not)."""
+    `thetas` (the step's normalised time): returns whether there is one and where
+    (the step's end if not)."""
     g = lax.stop_gradient(jax.vmap(value)(thetas))
     g = g.at[0].set(start_value)  # the step starts exactly at the state it was given
     has, k = _first_sign_change(g[:-1], g[1:])
@@ -361,7 +362,7 @@ def _lane_step(
     factor = jnp.where(
         err == 0,
         alg.factormax,
-        alg.safety * jnp.where(err > 0, err, 1.0) ** (-1.0 / (order + 1)),
+        alg.safety * inverse_root(jnp.where(err > 0, err, 1.0), order + 1),
     )
     factor = jnp.where(finite, jnp.clip(factor, alg.factormin, alg.factormax), 0.1)
     proposal = lax.stop_gradient(dt) * factor
@@ -373,15 +374,18 @@ def _lane_step(
         proposal = jnp.minimum(proposal, alg.dtmax)
 
     # --- events on the accepted step ---
-    interp = solver.interpolation_cls(t0=0.0, t1=dt, y0=lane.x, y1=y1, k=dense_k)
+    # The dense output in the step's normalised time s = theta/dt in [0, 1] (the
+    # stages are dt*k already): the sample points are constants, and evaluating
+    # needs no division.
+    interp = solver.interpolation_cls(t0=0.0, t1=1.0, y0=lane.x, y1=y1, k=dense_k)
     n = alg.event_samples
-    thetas = lax.stop_gradient(dt) * jnp.linspace(0.0, 1.0, n + 1)
+    svals = jnp.linspace(0.0, 1.0, n + 1)
     # The event function is s*ydot on side s, F_s - |R| in stick. ydot alone has
     # its own cheap interpolation (a slice of the coefficients), and the creep
     # forces behind R are computed only when some lane of the batch is stuck
     # (`any_stick` is unbatched, so this is a real branch even under vmap).
     ydot_interp = solver.interpolation_cls(
-        t0=0.0, t1=dt, y0=lane.x[1], y1=y1[1], k=dense_k[1]
+        t0=0.0, t1=1.0, y0=lane.x[1], y1=y1[1], k=dense_k[1]
     )
 
     def slide_value(s):
@@ -398,19 +402,20 @@ def _lane_step(
         start = jnp.where(
             lane.mode == 0, system.stick_bound - jnp.abs(r0), modef * lane.x[1]
         )
-        return _find_event(stick_value, thetas, start, alg.root_iterations, accept)
+        return _find_event(stick_value, svals, start, alg.root_iterations, accept)
 
-    has_event, theta_event = lax.cond(
+    has_event, s_event = lax.cond(
         any_stick,
         find_stick,
         lambda: _find_event(
-            slide_value, thetas, modef * lane.x[1], alg.root_iterations, accept
+            slide_value, svals, modef * lane.x[1], alg.root_iterations, accept
         ),
     )
-    theta_event = jnp.where(has_event, theta_event, dt)
+    s_end = jnp.where(has_event, s_event, 1.0)  # the event, or the step's end
+    theta_end = jnp.where(has_event, dt * s_event, dt)
 
     def at_event():
-        x = interp.evaluate(theta_event)
+        x = interp.evaluate(s_end)
         x = (x[0], jnp.zeros_like(x[1]), *x[2:])
         return (x, *system.after_event(x, lane.mode))
 
@@ -429,7 +434,6 @@ def _lane_step(
         eqxi.unvmap_any(has_event), at_event, no_event
     )
 
-    theta_end = theta_event  # the event time, or dt where there is none
     t_new = lane.t + theta_end
     x_new = tuple(jnp.where(has_event, a, b) for a, b in zip(x_event, y1))
     x_event_arr = _stack(x_event)
@@ -441,7 +445,7 @@ def _lane_step(
             j = jnp.minimum(save_index, opts.num_saves - 1)
             tj = save_ts[j]
             take = accept & (save_index < opts.num_saves) & (tj <= t_new)
-            val = _stack(interp.evaluate(jnp.clip(tj - lane.t, 0.0, theta_end)))
+            val = _stack(interp.evaluate(jnp.clip((tj - lane.t) / dt, 0.0, s_end)))
             save_ys = _write(save_ys, j, take, val)
             save_index = save_index + take.astype(save_index.dtype)
 
@@ -478,13 +482,13 @@ def _lane_step(
             c = jnp.asarray(section.normal, dtype=dtype)
             d = jnp.asarray(section.offset, dtype=dtype)
             height = lambda x: sum(c[i] * x[i] for i in range(len(x))) - d  # noqa: E731
-            sthetas = jnp.minimum(thetas, lax.stop_gradient(theta_end))
+            sthetas = jnp.minimum(svals, lax.stop_gradient(s_end))
             h = height(lax.stop_gradient(jax.vmap(interp.evaluate)(sthetas)))
             # the step starts at its given state and ends at the one the next step
             # starts from (on an event: ydot = 0 exactly), so no crossing is lost or
             # counted twice at a step boundary
             h = h.at[0].set(height(lane.x))
-            h = jnp.where(thetas >= theta_end, height(lax.stop_gradient(x_new)), h)
+            h = jnp.where(svals >= s_end, height(lax.stop_gradient(x_new)), h)
             up = (h[:-1] < 0) & (h[1:] >= 0)
             down = (h[:-1] > 0) & (h[1:] <= 0)
             crossing = {1: up, -1: down, 0: up | down}[section.direction]
@@ -492,7 +496,7 @@ def _lane_step(
             ks = jnp.argmax(crossing)
             sign = jnp.where(up[ks], -1.0, 1.0)  # the bracket must go from + to -
             sec_fun = lambda s: sign * height(interp.evaluate(s))  # noqa: E731
-            theta_hit = lax.cond(
+            s_hit = lax.cond(
                 eqxi.unvmap_any(hit),
                 lambda: _locate(
                     sec_fun,
@@ -504,8 +508,8 @@ def _lane_step(
                 ),
                 lambda: sthetas[-1],
             )
-            t_hit = lane.t + theta_hit
-            x_hit = _stack(interp.evaluate(theta_hit))
+            t_hit = lane.t + dt * s_hit
+            x_hit = _stack(interp.evaluate(s_hit))
         counted = hit & (t_hit >= transient) & (sec_n < opts.num_sections)
         i = jnp.minimum(sec_n, opts.num_sections - 1)
         sec_x = _write(sec_x, i, counted, x_hit)

@@ -1,0 +1,56 @@
+"""The loop's vectorisable elementary functions against numpy's libm (to a few ulp)
+and their derivatives against the closed forms."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxwheel._elementary import exp_nonpositive, inverse_root
+
+
+EPS = np.finfo(np.float64).eps
+
+
+def test_exp_nonpositive_against_libm():
+    rng = np.random.default_rng(0)
+    x = np.concatenate(
+        [
+            -np.logspace(-300, np.log10(708.0), 200_001),
+            -rng.uniform(0, 40, 200_000),
+            [0.0, -0.0, -np.log(2) / 2, -np.log(2), -708.0],
+        ]
+    )
+    ours = np.asarray(jax.jit(exp_nonpositive)(x))
+    ref = np.exp(x)
+    # 2 ulp: the Taylor remainder is < 1.1e-16 on |r| <= ln2/2, and the reduction
+    # r = x - k ln2 is exact to ~1e-19 (Cody-Waite split)
+    np.testing.assert_array_less(np.abs(ours - ref), 2 * EPS * ref)
+    # below the normal range it is 0 (not a subnormal, not a wrapped exponent)
+    np.testing.assert_array_equal(
+        np.asarray(exp_nonpositive(np.array([-708.5, -745.0, -1e300, -np.inf]))), 0.0
+    )
+
+
+def test_exp_nonpositive_derivatives():
+    x = -1.37
+    d1 = jax.grad(exp_nonpositive)(x)
+    d3 = jax.jacfwd(jax.jacrev(jax.grad(exp_nonpositive)))(x)
+    np.testing.assert_allclose([d1, d3], np.exp(x), rtol=2 * EPS)
+    # vmapped reverse mode below the cut-off: 0, not NaN
+    g = jax.vmap(jax.grad(exp_nonpositive))(jnp.array([-800.0, -1.0]))
+    np.testing.assert_allclose(np.asarray(g), [0.0, np.exp(-1.0)], rtol=2 * EPS)
+
+
+@pytest.mark.parametrize("q", [1, 2, 5, 6, 8, 9])
+def test_inverse_root_against_pow(q):
+    x = np.logspace(-36, 36, 400_001)
+    ours = np.asarray(jax.jit(inverse_root, static_argnums=1)(x, q))
+    ref = x ** (-1.0 / q)
+    # Newton from a < 10 % guess: 5 iterations reach rounding; a few ulp of slack
+    # for the iteration's own rounding with y^q (q multiplies)
+    np.testing.assert_allclose(ours, ref, rtol=16 * EPS, atol=0)
+    # clipped, finite, outside the range
+    out = np.asarray(inverse_root(np.array([1e-300, 1e300, 0.0, np.inf]), q))
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out[:2], [1e36 ** (1 / q), 1e-36 ** (1 / q)], rtol=1e-14)
