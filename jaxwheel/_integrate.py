@@ -26,6 +26,8 @@ Finished lanes are masked, and the loop stops when every lane is done, so buffer
 written in place and never copied per iteration.
 """
 
+import functools
+from fractions import Fraction
 from typing import Any
 
 import diffrax
@@ -34,6 +36,7 @@ import equinox.internal as eqxi
 import jax
 import jax.lax as lax
 import jax.numpy as jnp
+import numpy as np
 
 from ._coefficients import Coefficients
 from ._elementary import inverse_root
@@ -308,9 +311,84 @@ def _rk_step(tableau, f, x, k0, dt):
     increment = combine(tableau.b_sol)
     y1 = tuple(x[c] + increment[c] for c in range(len(x)))
     y_error = combine(tableau.b_error)
-    dense_k = tuple(jnp.stack([dt * k[c] for k in ks]) for c in range(len(x)))
     f1 = ks[-1] if tableau.fsal else f(y1)
-    return y1, y_error, dense_k, f1
+    return y1, y_error, ks, f1
+
+
+@functools.cache
+def _dense_weights(interpolation_cls, num_stages: int) -> tuple:
+    r"""The solver's dense output as a polynomial in the step's normalised time.
+
+    A diffrax Runge-Kutta interpolant on $[0, 1]$ is linear in
+    $v = (y_0, y_1, h k_1, \dots, h k_m)$ and polynomial in $s$:
+    $y(s) = \sum_d s^d\, (W v)_d$. $W$ is read off the interpolant itself: sampled
+    at $s = j/32$ for each unit vector $v$, the lowest degree whose interpolant
+    through some of the samples (0 and 1 among them) reproduces all of them. The
+    loop then evaluates the dense output by Horner's rule with constant weights: no
+    stacked stage arrays, no matrix products, all fused with the step.
+
+    **Returns:** $W$ as a tuple of rows (one per power of $s$) of Python floats.
+    """
+    n_in = 2 + num_stages
+    nodes = np.arange(33) / 32
+    with jax.ensure_compile_time_eval():
+
+        def value(v):
+            interp = interpolation_cls(t0=0.0, t1=1.0, y0=v[0], y1=v[1], k=v[2:])
+            return jax.vmap(interp.evaluate)(jnp.asarray(nodes))
+
+        samples = np.asarray(jax.jit(jax.vmap(value, out_axes=1))(jnp.eye(n_in)))
+    scale = np.abs(samples).max()
+    for degree in range(1, 16):
+        # interpolate d + 1 of the samples (0 and 1 among them) in exact rational
+        # arithmetic, so that y(0) = y0 holds exactly; accept the degree if the
+        # polynomial reproduces all 33 samples
+        index = np.unique(np.round(np.linspace(0, 32, degree + 1)).astype(int))
+        weights = _solve_rational(nodes[index], samples[index])
+        powers = nodes[:, None] ** np.arange(degree + 1)
+        if np.abs(powers @ weights - samples).max() <= 1e-13 * scale:
+            break
+    else:
+        raise NotImplementedError(
+            f"{interpolation_cls.__name__} is not a polynomial of degree < 16 in time."
+        )
+    return tuple(tuple(float(w) for w in row) for row in weights)
+
+
+def _solve_rational(nodes, values):
+    """Coefficients (lowest power first) of the polynomials through `values` (one
+    column each) at `nodes`, by Gaussian elimination in exact fractions."""
+    nodes = [Fraction(float(t)) for t in nodes]
+    n = len(nodes)
+    rows = [
+        [t**j for j in range(n)] + [Fraction(float(v)) for v in vals]
+        for t, vals in zip(nodes, values)
+    ]
+    for i in range(n):
+        pivot = next(r for r in range(i, n) if rows[r][i] != 0)
+        rows[i], rows[pivot] = rows[pivot], rows[i]
+        for r in range(n):
+            if r != i and rows[r][i] != 0:
+                factor = rows[r][i] / rows[i][i]
+                rows[r] = [a - factor * b for a, b in zip(rows[r], rows[i])]
+    return np.array([[float(a / rows[i][i]) for a in rows[i][n:]] for i in range(n)])
+
+
+def _dense_coefficients(weights, y0, y1, ks, dt, c):
+    """Coefficients (lowest power first) of component `c` of the dense output."""
+    coeffs = []
+    for row in weights:
+        stage = sum(w * ks[j][c] for j, w in enumerate(row[2:]) if w != 0)
+        term = sum(w * v for w, v in ((row[0], y0[c]), (row[1], y1[c])) if w != 0)
+        coeffs.append(term + dt * stage)
+    return coeffs
+
+
+def _horner(coeffs, s):
+    value = coeffs[-1]
+    for a in coeffs[-2::-1]:
+        value = value * s + a
+    return value
 
 
 def _lane_step(
@@ -351,7 +429,7 @@ def _lane_step(
     # finished lanes step with a harmless dt so that nothing becomes NaN
     dt = jnp.where(active & (dt > 0), dt, 1e-6)
 
-    y1, y_error, dense_k, f1 = _rk_step(tableau, f, lane.x, lane.f0, dt)
+    y1, y_error, stages, f1 = _rk_step(tableau, f, lane.x, lane.f0, dt)
     scale = [
         opts.atol + opts.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))
         for a, b in zip(lane.x, y1)
@@ -374,25 +452,31 @@ def _lane_step(
         proposal = jnp.minimum(proposal, alg.dtmax)
 
     # --- events on the accepted step ---
-    # The dense output in the step's normalised time s = theta/dt in [0, 1] (the
-    # stages are dt*k already): the sample points are constants, and evaluating
-    # needs no division.
-    interp = solver.interpolation_cls(t0=0.0, t1=1.0, y0=lane.x, y1=y1, k=dense_k)
+    # The dense output in the step's normalised time s = theta/dt in [0, 1]: the
+    # sample points are constants, and evaluating needs no division. Each branch
+    # below computes the coefficients of the components it uses.
+    weights = _dense_weights(solver.interpolation_cls, len(stages))
+    nx = len(lane.x)
+
+    def dense(s, components=range(nx)):
+        return tuple(
+            _horner(_dense_coefficients(weights, lane.x, y1, stages, dt, c), s)
+            for c in components
+        )
+
     n = alg.event_samples
     svals = jnp.linspace(0.0, 1.0, n + 1)
     # The event function is s*ydot on side s, F_s - |R| in stick. ydot alone has
-    # its own cheap interpolation (a slice of the coefficients), and the creep
-    # forces behind R are computed only when some lane of the batch is stuck
-    # (`any_stick` is unbatched, so this is a real branch even under vmap).
-    ydot_interp = solver.interpolation_cls(
-        t0=0.0, t1=1.0, y0=lane.x[1], y1=y1[1], k=dense_k[1]
-    )
+    # its own cheap interpolation, and the creep forces behind R are computed only
+    # when some lane of the batch is stuck (`any_stick` is unbatched, so this is a
+    # real branch even under vmap).
+    ydot_coeffs = _dense_coefficients(weights, lane.x, y1, stages, dt, 1)
 
     def slide_value(s):
-        return modef * ydot_interp.evaluate(s)
+        return modef * _horner(ydot_coeffs, s)
 
     def stick_value(s):
-        r = system.switching_force(interp.evaluate(s))
+        r = system.switching_force(dense(s))
         return jnp.where(
             lane.mode == 0, system.stick_bound - jnp.abs(r), slide_value(s)
         )
@@ -415,7 +499,7 @@ def _lane_step(
     theta_end = jnp.where(has_event, dt * s_event, dt)
 
     def at_event():
-        x = interp.evaluate(s_end)
+        x = dense(s_end)
         x = (x[0], jnp.zeros_like(x[1]), *x[2:])
         return (x, *system.after_event(x, lane.mode))
 
@@ -445,7 +529,7 @@ def _lane_step(
             j = jnp.minimum(save_index, opts.num_saves - 1)
             tj = save_ts[j]
             take = accept & (save_index < opts.num_saves) & (tj <= t_new)
-            val = _stack(interp.evaluate(jnp.clip((tj - lane.t) / dt, 0.0, s_end)))
+            val = _stack(dense(jnp.clip((tj - lane.t) / dt, 0.0, s_end)))
             save_ys = _write(save_ys, j, take, val)
             save_index = save_index + take.astype(save_index.dtype)
 
@@ -483,7 +567,7 @@ def _lane_step(
             d = jnp.asarray(section.offset, dtype=dtype)
             height = lambda x: sum(c[i] * x[i] for i in range(len(x))) - d  # noqa: E731
             sthetas = jnp.minimum(svals, lax.stop_gradient(s_end))
-            h = height(lax.stop_gradient(jax.vmap(interp.evaluate)(sthetas)))
+            h = height(lax.stop_gradient(dense(sthetas)))
             # the step starts at its given state and ends at the one the next step
             # starts from (on an event: ydot = 0 exactly), so no crossing is lost or
             # counted twice at a step boundary
@@ -495,7 +579,7 @@ def _lane_step(
             hit = jnp.any(crossing) & accept
             ks = jnp.argmax(crossing)
             sign = jnp.where(up[ks], -1.0, 1.0)  # the bracket must go from + to -
-            sec_fun = lambda s: sign * height(interp.evaluate(s))  # noqa: E731
+            sec_fun = lambda s: sign * height(dense(s))  # noqa: E731
             s_hit = lax.cond(
                 eqxi.unvmap_any(hit),
                 lambda: _locate(
@@ -509,7 +593,7 @@ def _lane_step(
                 lambda: sthetas[-1],
             )
             t_hit = lane.t + dt * s_hit
-            x_hit = _stack(interp.evaluate(s_hit))
+            x_hit = _stack(dense(s_hit))
         counted = hit & (t_hit >= transient) & (sec_n < opts.num_sections)
         i = jnp.minimum(sec_n, opts.num_sections - 1)
         sec_x = _write(sec_x, i, counted, x_hit)

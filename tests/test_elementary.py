@@ -1,12 +1,15 @@
-"""The loop's vectorisable elementary functions against numpy's libm (to a few ulp)
-and their derivatives against the closed forms."""
+"""Building blocks of the integrator loop: the vectorisable elementary functions
+against numpy's libm (to a few ulp), their derivatives against the closed forms, and
+the Horner-form dense output against diffrax's interpolants."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxwheel._elementary import exp_nonpositive, inverse_root
+from jaxwheel._integrate import _dense_coefficients, _dense_weights, _horner
 
 
 EPS = np.finfo(np.float64).eps
@@ -54,3 +57,45 @@ def test_inverse_root_against_pow(q):
     out = np.asarray(inverse_root(np.array([1e-300, 1e300, 0.0, np.inf]), q))
     assert np.all(np.isfinite(out))
     np.testing.assert_allclose(out[:2], [1e36 ** (1 / q), 1e-36 ** (1 / q)], rtol=1e-14)
+
+
+@pytest.mark.parametrize(
+    "solver, tol",
+    [(diffrax.Dopri5(), 1e-13), (diffrax.Tsit5(), 1e-13), (diffrax.Dopri8(), 5e-12)],
+)
+def test_dense_output_weights_reproduce_diffrax_interpolant(solver, tol):
+    """The loop's Horner-form dense output against diffrax's own interpolant at
+    random points and inputs (the monomial weights are fitted to it; the tolerance
+    is rounding in the monomial form: Dopri8's weights reach ~1e3)."""
+    m = len(solver.tableau.a_lower) + 1
+    weights = np.array(_dense_weights(solver.interpolation_cls, m))
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(2 + m, 200))
+    s = rng.uniform(size=200)
+    ref = jax.vmap(
+        lambda v, s: solver.interpolation_cls(
+            t0=0.0, t1=1.0, y0=v[0], y1=v[1], k=v[2:]
+        ).evaluate(s),
+        in_axes=(1, 0),
+    )(jnp.asarray(v), jnp.asarray(s))
+    ks = [(row,) for row in v[2:]]  # one component
+    ours = [
+        _horner(
+            _dense_coefficients(
+                weights, (v[0, i],), (v[1, i],), [(k[0][i],) for k in ks], 1.0, 0
+            ),
+            s[i],
+        )
+        for i in range(200)
+    ]
+    np.testing.assert_allclose(
+        ours, np.asarray(ref), rtol=0, atol=tol * np.abs(v).max()
+    )
+    # the end points are the step's own states: y(0) = y0 exactly, and y(1) = y1
+    # when y1 is the step's result y0 + sum b_i k_i (some interpolants use y1, some
+    # the stages)
+    np.testing.assert_array_equal(weights[0], np.eye(2 + m)[0])
+    b_sol = np.asarray(solver.tableau.b_sol)
+    y1 = v[0] + b_sol @ v[2:]
+    at_one = weights.sum(axis=0) @ np.concatenate([v[:1], y1[None], v[2:]])
+    np.testing.assert_allclose(at_one, y1, rtol=0, atol=tol * np.abs(v).max())
