@@ -194,14 +194,20 @@ def _find_event(value, thetas, start_value, iterations, accept):
     g = g.at[0].set(start_value)  # the step starts exactly at the state it was given
     has, k = _first_sign_change(g[:-1], g[1:])
     has = has & accept
-    # Most steps have no event in any lane: the root find runs only when one has
-    # (an unbatched predicate, so a real branch under vmap, not a select).
-    theta = lax.cond(
+    return has, _locate_if_any(has, value, thetas, g, k, iterations)
+
+
+def _locate_if_any(has, fun, nodes, values, k, iterations):
+    """The root of `fun` in [nodes[k], nodes[k + 1]] where `has`, else nodes[-1].
+    The root find runs only when some lane of the batch has one (an unbatched
+    predicate, so a real branch under vmap, not a select): most steps have none."""
+    return lax.cond(
         eqxi.unvmap_any(has),
-        lambda: _locate(value, thetas[k], thetas[k + 1], g[k], g[k + 1], iterations),
-        lambda: thetas[-1],
+        lambda: _locate(
+            fun, nodes[k], nodes[k + 1], values[k], values[k + 1], iterations
+        ),
+        lambda: nodes[-1],
     )
-    return has, theta
 
 
 def _first_sign_change(g_left, g_right):
@@ -453,35 +459,34 @@ def _lane_step(
 
     # --- events on the accepted step ---
     # The dense output in the step's normalised time s = theta/dt in [0, 1]: the
-    # sample points are constants, and evaluating needs no division. Each branch
-    # below computes the coefficients of the components it uses.
+    # sample points are constants, and evaluating needs no division. Its
+    # coefficients are computed once, here: computed in each branch that uses them
+    # (and per evaluation in the root finds) they cost 30-50 % more compile time.
     weights = _dense_weights(solver.interpolation_cls, len(stages))
-    nx = len(lane.x)
+    coeffs = [
+        _dense_coefficients(weights, lane.x, y1, stages, dt, c) for c in range(len(y1))
+    ]
 
-    def dense(s, components=range(nx)):
-        return tuple(
-            _horner(_dense_coefficients(weights, lane.x, y1, stages, dt, c), s)
-            for c in components
-        )
+    def dense(s):
+        return tuple(_horner(cs, s) for cs in coeffs)
 
     n = alg.event_samples
     svals = jnp.linspace(0.0, 1.0, n + 1)
+
     # The event function is s*ydot on side s, F_s - |R| in stick. ydot alone has
     # its own cheap interpolation, and the creep forces behind R are computed only
     # when some lane of the batch is stuck (`any_stick` is unbatched, so this is a
     # real branch even under vmap).
-    ydot_coeffs = _dense_coefficients(weights, lane.x, y1, stages, dt, 1)
-
     def slide_value(s):
-        return modef * _horner(ydot_coeffs, s)
-
-    def stick_value(s):
-        r = system.switching_force(dense(s))
-        return jnp.where(
-            lane.mode == 0, system.stick_bound - jnp.abs(r), slide_value(s)
-        )
+        return modef * _horner(coeffs[1], s)
 
     def find_stick():
+        def stick_value(s):
+            r = system.switching_force(dense(s))
+            return jnp.where(
+                lane.mode == 0, system.stick_bound - jnp.abs(r), slide_value(s)
+            )
+
         r0 = system.switching_force(lane.x)
         start = jnp.where(
             lane.mode == 0, system.stick_bound - jnp.abs(r0), modef * lane.x[1]
@@ -577,20 +582,15 @@ def _lane_step(
             down = (h[:-1] > 0) & (h[1:] <= 0)
             crossing = {1: up, -1: down, 0: up | down}[section.direction]
             hit = jnp.any(crossing) & accept
-            ks = jnp.argmax(crossing)
-            sign = jnp.where(up[ks], -1.0, 1.0)  # the bracket must go from + to -
-            sec_fun = lambda s: sign * height(dense(s))  # noqa: E731
-            s_hit = lax.cond(
-                eqxi.unvmap_any(hit),
-                lambda: _locate(
-                    sec_fun,
-                    sthetas[ks],
-                    sthetas[ks + 1],
-                    sign * h[ks],
-                    sign * h[ks + 1],
-                    alg.root_iterations,
-                ),
-                lambda: sthetas[-1],
+            k_hit = jnp.argmax(crossing)
+            sign = jnp.where(up[k_hit], -1.0, 1.0)  # the bracket must go from + to -
+            s_hit = _locate_if_any(
+                hit,
+                lambda s: sign * height(dense(s)),
+                sthetas,
+                sign * h,
+                k_hit,
+                alg.root_iterations,
             )
             t_hit = lane.t + dt * s_hit
             x_hit = _stack(dense(s_hit))

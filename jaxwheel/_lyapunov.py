@@ -30,6 +30,7 @@ not much larger.
 """
 
 import dataclasses
+import sys
 import warnings
 from collections.abc import Callable
 
@@ -268,13 +269,22 @@ def _intervals(name, value, interval):
     """`value` as a whole number of intervals (rounded)."""
     count = value / interval
     if abs(count - round(count)) > 1e-9 * max(1.0, count):
-        warnings.warn(
+        _warn(
             f"{name} = {value:g} is not a multiple of interval = {interval:g}; "
-            f"using {round(count) * interval:g}.",
-            RuntimeWarning,
-            stacklevel=3,
+            f"using {round(count) * interval:g}."
         )
     return int(round(count))
+
+
+def _warn(message):
+    """A RuntimeWarning attributed to the user's line: the first frame outside
+    jaxwheel (these functions call each other, so no fixed stacklevel is right)."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_globals.get("__name__", "").startswith(
+        "jaxwheel"
+    ):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, RuntimeWarning, stacklevel=level)
 
 
 def _check_batches(batches):
@@ -491,13 +501,11 @@ def flow_largest_exponent(
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         flagged = False
     if flagged:
-        warnings.warn(
+        _warn(
             f"the separation {separation:g} of the two orbits is within a factor "
             f"{noise_ratio:g} of the integration noise (about "
             f"{float(np.nanmax(np.asarray(out.noise))):.2g}): the exponent may be "
-            "noise. Tighten the tolerances or enlarge the separation.",
-            RuntimeWarning,
-            stacklevel=2,
+            "noise. Tighten the tolerances or enlarge the separation."
         )
     return out
 
