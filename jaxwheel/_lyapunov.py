@@ -30,8 +30,6 @@ not much larger.
 """
 
 import dataclasses
-import sys
-import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -46,6 +44,7 @@ from ._params import WheelsetParams
 from ._simulate import as_results, broadcast_inputs, maybe_throw, simulate
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._user_warning import warn_user
 
 
 Flow = Callable[[Array, float], Array]
@@ -269,22 +268,12 @@ def _intervals(name, value, interval):
     """`value` as a whole number of intervals (rounded)."""
     count = value / interval
     if abs(count - round(count)) > 1e-9 * max(1.0, count):
-        _warn(
+        warn_user(
             f"{name} = {value:g} is not a multiple of interval = {interval:g}; "
-            f"using {round(count) * interval:g}."
+            f"using {round(count) * interval:g}.",
+            RuntimeWarning,
         )
     return int(round(count))
-
-
-def _warn(message):
-    """A RuntimeWarning attributed to the user's line: the first frame outside
-    jaxwheel (these functions call each other, so no fixed stacklevel is right)."""
-    frame, level = sys._getframe(1), 2
-    while frame is not None and frame.f_globals.get("__name__", "").startswith(
-        "jaxwheel"
-    ):
-        frame, level = frame.f_back, level + 1
-    warnings.warn(message, RuntimeWarning, stacklevel=level)
 
 
 def _check_batches(batches):
@@ -501,11 +490,12 @@ def flow_largest_exponent(
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         flagged = False
     if flagged:
-        _warn(
+        warn_user(
             f"the separation {separation:g} of the two orbits is within a factor "
             f"{noise_ratio:g} of the integration noise (about "
             f"{float(np.nanmax(np.asarray(out.noise))):.2g}): the exponent may be "
-            "noise. Tighten the tolerances or enlarge the separation."
+            "noise. Tighten the tolerances or enlarge the separation.",
+            RuntimeWarning,
         )
     return out
 

@@ -48,7 +48,6 @@ so they are not `jit`-able themselves.
 
 import enum
 import math
-import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -64,6 +63,7 @@ from ._params import check_params, WheelsetParams
 from ._poincare import section_state
 from ._simulate import broadcast_inputs
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._user_warning import warn_user
 
 
 _Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot) in the state
@@ -600,13 +600,12 @@ def _orbit(
     # the square root of the matrix error
     trivial_error = float(np.linalg.norm(m @ f - f) / np.linalg.norm(f))
     if warn and trivial_error > alg.trivial_tolerance:
-        warnings.warn(
+        warn_user(
             f"The monodromy maps the flow direction with a relative error "
             f"{trivial_error:.2e} (tolerance {alg.trivial_tolerance:g}; the trivial "
             f"multiplier is {trivial:.6g}): the multipliers, and "
             "bifurcations detected from them, are not trustworthy; tighten "
             "Shooting.rtol/atol.",
-            stacklevel=3,
         )
     ok = ok and converged
     result = ShootingResult.successful if ok else ShootingResult.newton_failed
@@ -1257,12 +1256,11 @@ def continue_cycles(
         if len(a.ana.durations) != len(b.ana.durations) and not any(
             s.kind == CycleBifurcation.CROSSING_SLIDING for s in found
         ):
-            warnings.warn(
+            warn_user(
                 f"The number of stick segments changed from {len(a.ana.durations)} to "
                 f"{len(b.ana.durations)} between {a.u[3]:.8g} and {b.u[3]:.8g} "
                 "without a crossing-sliding point (a grazing or another sliding "
                 "bifurcation, not located).",
-                stacklevel=2,
             )
         special.extend(found)
         points.append(b)
@@ -1296,11 +1294,10 @@ def _locate_all(c: _Continuer, a: _Point, b: _Point, sigma, index):
             fun, 0.0, ga, sigma, gb, c.alg.locate_tol, c.alg.max_locate_steps
         )
         if res is None:
-            warnings.warn(
+            warn_user(
                 f"A {bifurcation_name(kind)} was flagged between "
                 f"{c.where(a.orbit.params):.6g} and {c.where(b.orbit.params):.6g} "
                 "but could not be located.",
-                stacklevel=3,
             )
             continue
         _, p = res
@@ -1309,12 +1306,11 @@ def _locate_all(c: _Continuer, a: _Point, b: _Point, sigma, index):
             continue
         trust = bool(float(p.orbit.trivial_error) <= c.sh.trivial_tolerance)
         if not trust:
-            warnings.warn(
+            warn_user(
                 f"The {bifurcation_name(kind)} at {float(c.where(p.orbit.params)):.8g} "
                 f"has a trivial-multiplier error {float(p.orbit.trivial_error):.2e} "
                 "(PeriodicOrbit.trivial_error): not trustworthy; tighten the "
-                "tolerances.",
-                stacklevel=3,
+                "tolerances."
             )
         rot = (
             _rotation_number(p.orbit.map_multipliers)
