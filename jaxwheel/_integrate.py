@@ -501,7 +501,7 @@ def _lane_step(
         ),
     )
     s_end = jnp.where(has_event, s_event, 1.0)  # the event, or the step's end
-    theta_end = jnp.where(has_event, dt * s_event, dt)
+    theta_end = dt * s_end
 
     def at_event():
         x = dense(s_end)
