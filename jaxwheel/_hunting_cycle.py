@@ -245,6 +245,7 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
             section=None,
             max_steps=sh.max_steps,
             max_events=sh.max_steps,
+            throw=True,
             t0=0.0,
         )
         x = lanes.section_points[0, 0]

@@ -18,9 +18,12 @@ its mode (+1, -1, or 0 = stick) as data:
    so forward-mode autodiff gives the implicit-function derivative
    $\partial\theta^* = -\partial g/g'$ of the switch time: the saltation terms of the
    flow's Jacobian come out of it.
-4. Restart at the event state in the new mode chosen by the Filippov rules:
-   arriving from side $s$, cross into $-s$ if $sR > F_s$, else stick; leave a stick
-   phase into $\operatorname{sign}(-R)$.
+4. Restart at the event state in the new mode chosen by the Filippov rules
+   (`filippov_rule`): arriving from side $s$, stick if $|R| < F_s$, else cross into
+   $-s$ ($sR > F_s$) or return into $s$ ($sR < -F_s$); leave a stick phase into
+   $\operatorname{sign}(-R)$. Steps are bounded by $2/\rho$, $\rho$ the system's
+   fast rate (`AbstractFilippovSystem.fast_rate`), so that tangents carried by
+   `jax.jvp` stay stable where the state's error vanishes (at rest).
 
 Finished lanes are masked, and the loop stops when every lane is done, so buffers are
 written in place and never copied per iteration.
@@ -63,11 +66,14 @@ class EventDrivenSolver(eqx.Module):
     - `root_iterations`: safeguarded Newton iterations on the dense output (Newton
         converges quadratically from the secant start on a sub-interval of the step:
         4 reach machine precision).
-    - `dtmax`: the largest step [s] (`None`: unbounded). The controller sees only the
-        state's error: at an exact equilibrium (a stuck stationary state) that is 0,
-        the steps grow by `factormax` each time, and anything carried along without
-        error control (tangents of `jax.jvp`, a perturbation) leaves the explicit
-        stability region $|h\lambda| \lesssim 3.3$ (Dopri5) of the fast modes.
+    - `dtmax`: the largest step [s] (`None`: only the stability bound). Steps are
+        always bounded by $2/\rho$, $\rho$ the system's fast rate
+        (`AbstractFilippovSystem.fast_rate`): the controller sees only the state's
+        error, which is 0 at an exact equilibrium (a stuck stationary state), and
+        anything carried along without error control (tangents of `jax.jvp`, a
+        perturbation) must stay inside the explicit stability region
+        $|h\lambda| \lesssim 3.3$ (Dopri5) of the fast modes. `dtmax` bounds them
+        further.
 
     **Example:**
 
@@ -155,6 +161,7 @@ class _Lane(eqx.Module):
     f0: Any  # the field at x in the current mode (first stage of the next step)
     mode: Any
     dt: Any
+    dt_max: Any  # the stability bound 2 / (the system's fast rate)
     done: Any
     result: Any
     num_steps: Any
@@ -454,8 +461,7 @@ def _lane_step(
     proposal = jnp.where(
         accept & clipped, jnp.maximum(proposal, lax.stop_gradient(lane.dt)), proposal
     )
-    if alg.dtmax is not None:
-        proposal = jnp.minimum(proposal, alg.dtmax)
+    proposal = jnp.minimum(proposal, lane.dt_max)
 
     # --- events on the accepted step ---
     # The dense output in the step's normalised time s = theta/dt in [0, 1]: the
@@ -565,7 +571,9 @@ def _lane_step(
     )
     if opts.section != "none":
         if opts.section == "paper":
-            hit = record & (lane.mode == 1) & (x_event[0] >= 0)
+            # an arrival from y' > 0 with y >= 0 that crosses or sticks (a
+            # returning event does not reach the section: see SigmaKind)
+            hit = record & (lane.mode == 1) & (mode_after != 1) & (x_event[0] >= 0)
             t_hit, x_hit = t_new, x_event_arr
         else:
             c = jnp.asarray(section.normal, dtype=dtype)
@@ -633,6 +641,7 @@ def _lane_step(
         ),
         mode=keep(jnp.where(has_event, mode_after, lane.mode), lane.mode),
         dt=jnp.where(active, proposal, lane.dt),
+        dt_max=lane.dt_max,
         done=done,
         result=result,
         num_steps=num_steps,
@@ -657,12 +666,23 @@ def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
     dtype = x0.dtype
     order = alg.solver.order(None)
     nx = x0.shape[-1]
-    x = tuple(x0[i] for i in range(nx))
-    mode = jnp.where(mode0 == 2, start_mode(system, x), mode0).astype(jnp.int32)
+    # a non-finite lane (passed with throw=False) stops at once with its code; its
+    # state is replaced so that nothing computed for it is NaN
+    bad = ~jnp.all(jnp.isfinite(x0))
+    x = tuple(jnp.where(bad, 0.0, x0[i]) for i in range(nx))
+    start = start_mode(system, x)
+    # a stick phase given with |R| >= F_s (start_mode would not stick) is left at
+    # once: its exit function F_s - |R| would never change sign
+    mode = jnp.where((mode0 == 2) | ((mode0 == 0) & (start != 0)), start, mode0)
+    mode = mode.astype(jnp.int32)
     f = lambda x: system.field(x, mode.astype(dtype))  # noqa: E731
-    dt = jnp.where(dt0 > 0, dt0, _initial_dt(x, f, order, opts.rtol, opts.atol))
+    rate = system.fast_rate(x)
+    dt_max = jnp.where((rate > 0) & jnp.isfinite(rate), 2.0 / rate, jnp.inf)
     if alg.dtmax is not None:
-        dt = jnp.minimum(dt, alg.dtmax)
+        dt_max = jnp.minimum(dt_max, alg.dtmax)
+    dt_max = lax.stop_gradient(dt_max.astype(dtype))
+    dt = jnp.where(dt0 > 0, dt0, _initial_dt(x, f, order, opts.rtol, opts.atol))
+    dt = jnp.minimum(dt, dt_max)
     nan = jnp.asarray(jnp.nan, dtype)
     s = opts.num_saves
     e = opts.max_events if opts.record_events else 0
@@ -675,8 +695,9 @@ def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
         f0=f(x),
         mode=mode,
         dt=jnp.asarray(dt, dtype),
-        done=jnp.asarray(False),
-        result=zero,
+        dt_max=dt_max,
+        done=bad,
+        result=jnp.where(bad, RESULTS.nonfinite_state._value, 0).astype(jnp.int32),
         num_steps=zero,
         num_accepted=zero,
         num_rejected=zero,

@@ -46,7 +46,12 @@ class SigmaKind(enum.IntEnum):
 
     With $R = 2F_y + 2K_s y$: `CROSSING_UP` ($R < -F_s$), `CROSSING_DOWN`
     ($R > F_s$), `STICK` ($|R| < F_s$), `LEAVING_UP` / `LEAVING_DOWN` ($|R| = F_s$,
-    a stuck motion leaving into $\\dot y > 0$ / $\\dot y < 0$).
+    a stuck motion leaving into $\\dot y > 0$ / $\\dot y < 0$), and, for an event
+    only, `RETURNING`: an arrival on $\\Sigma$ from side $s$ where both fields point
+    back into side $s$ ($sR \\le -F_s$), so the motion stays on that side. A smooth
+    arrival has $s\\ddot y \\le 0$, i.e. $sR \\ge -F_s$: a returning event is a
+    tangency of the orbit with $\\Sigma$ or, far more often, integration error in a
+    tiny slip (a numerical dip of $s\\dot y$ to 0).
 
     **Example:**
 
@@ -61,6 +66,7 @@ class SigmaKind(enum.IntEnum):
     CROSSING_DOWN = 2
     LEAVING_UP = 3
     LEAVING_DOWN = 4
+    RETURNING = 5
 
 
 def mode_field(x: State, mode: ArrayLike, params: WheelsetParams) -> State:

@@ -7,7 +7,6 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 """
 
 import jax.numpy as jnp
-import numpy as np
 
 from ._custom_types import Array, ArrayLike, Float, Scalar
 from ._integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
@@ -15,6 +14,7 @@ from ._params import WheelsetParams
 from ._simulate import (
     _check_positive_int,
     _check_state,
+    _check_time,
     _check_tolerances,
     as_results,
     broadcast_inputs,
@@ -85,17 +85,16 @@ def _run_section(
     section,
     max_steps,
     max_events,
+    throw,
     t0=0.0,
 ):
     _check_tolerances(rtol, atol)
     _check_positive_int("n_points", n_points)
     _check_positive_int("max_steps", max_steps)
     _check_positive_int("max_events", max_events)
-    if not np.isfinite(t_max) or t_max <= t0:
-        raise ValueError(f"t_max must be finite and > t0, got {t_max}.")
-    if not np.isfinite(transient) or transient < 0:
-        raise ValueError(f"transient must be finite and >= 0, got {transient}.")
-    x0 = _check_state(x0)
+    transient = _check_time("transient", transient, low=0.0, allow_equal=True)
+    t_max = _check_time("t_max", t_max, low=t0)
+    x0 = _check_state(x0, throw=throw)
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0)
     opts = _Options(
         rtol=float(rtol),
@@ -172,6 +171,7 @@ def poincare(
     fig = jaxwheel.plot.plot_section(sec.points[-1])
     ```
     """
+    transient = _check_time("transient", transient, low=0.0, allow_equal=True)
     if t_max is None:
         t_max = transient + 50.0 + 2.0 * n_points
     batch, lanes = _run_section(
@@ -186,6 +186,7 @@ def poincare(
         section=section,
         max_steps=max_steps,
         max_events=max_events,
+        throw=throw,
     )
     shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
     code = jnp.where(
@@ -252,6 +253,7 @@ def return_map(
     ```
     """
     _check_positive_int("k", k)
+    _check_state(z, "z", size=3, throw=throw)
     x0 = section_state(z)
     batch, lanes = _run_section(
         params,
@@ -265,6 +267,7 @@ def return_map(
         section=None,
         max_steps=max_steps,
         max_events=10 * max_steps,
+        throw=throw,
     )
     shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
     code = jnp.where(

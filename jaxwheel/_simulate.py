@@ -13,30 +13,106 @@ from ._solution import RESULTS, Stats, Trajectory
 from ._system import AbstractFilippovSystem, WheelsetSystem
 
 
+# Outside these the error estimate means nothing: below, rounding dominates the
+# estimate (and the step collapses); above, a diverging run still passes it.
+RTOL_RANGE = (1e-14, 1e-3)
+ATOL_RANGE = (1e-16, 1e-3)
+
+
 def _check_tolerances(rtol, atol):
-    if not (0 < rtol < 1):
-        raise ValueError(f"rtol must be in (0, 1), got {rtol}.")
-    if not (0 < atol < 1):
-        raise ValueError(f"atol must be in (0, 1), got {atol}.")
+    for name, value, (low, high) in (
+        ("rtol", rtol, RTOL_RANGE),
+        ("atol", atol, ATOL_RANGE),
+    ):
+        value = _check_number(name, value)
+        if not (low <= value <= high):
+            raise ValueError(f"{name} must be in [{low:g}, {high:g}], got {value!r}.")
 
 
-def _check_state(x0):
+def _check_number(name, value):
+    """`float(value)` for a real number, else a ValueError naming `name`."""
+    if isinstance(value, str | bytes) or np.iscomplexobj(value):
+        raise ValueError(f"{name} must be a real number, got {value!r}.")
+    try:
+        return float(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a real number, got {value!r}.") from error
+
+
+def _check_time(name, value, *, low=None, allow_equal=False):
+    """A finite time, optionally above (or at) `low`; a ValueError naming `name`.
+    Traced times (differentiated, or under jit) pass unchecked."""
+    if isinstance(value, jax.core.Tracer) or isinstance(low, jax.core.Tracer):
+        return value
+    value = _check_number(name, value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}.")
+    if low is not None and (value < low or (value == low and not allow_equal)):
+        relation = ">=" if allow_equal else ">"
+        raise ValueError(f"{name} must be {relation} {low!r}, got {value!r}.")
+    return value
+
+
+def _check_state(x0, name="x0", size=4, *, throw=True):
+    """Shape, dtype and finiteness of initial states. With `throw=False` a non-finite
+    lane is left to the loop, which marks it `nonfinite_state` (the others run)."""
     try:
         value = np.asarray(x0)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return eqx.error_if(x0, ~jnp.all(jnp.isfinite(x0)), "x0 must be finite.")
-    if value.shape[-1:] != (4,):
+        if throw:
+            x0 = eqx.error_if(x0, ~jnp.all(jnp.isfinite(x0)), f"{name} must be finite.")
+        return x0
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of numbers: {error}") from error
+    if value.dtype.kind not in "biuf":
         raise ValueError(
-            f"x0 must have a last axis of size 4, got shape {value.shape}."
+            f"{name} must be an array of real numbers, got dtype {value.dtype} "
+            f"({np.ravel(value)[:4].tolist()}...)."
         )
-    if not np.all(np.isfinite(value)):
-        raise ValueError(f"x0 must be finite, got {value}.")
+    if value.shape[-1:] != (size,):
+        raise ValueError(
+            f"{name} must have a last axis of size {size}, got shape {value.shape}."
+        )
+    if throw and not np.all(np.isfinite(value)):
+        if value.ndim == 1:
+            raise ValueError(f"{name} must be finite, got {value}.")
+        bad = np.argwhere(~np.all(np.isfinite(value), axis=-1))
+        lanes = ", ".join(str(tuple(int(i) for i in b)) for b in bad[:5])
+        raise ValueError(
+            f"{name} must be finite: {len(bad)} of its {value.shape[:-1]} states are "
+            f"not, at index {lanes}{', ...' if len(bad) > 5 else ''} (throw=False "
+            "runs the others and marks these nonfinite_state)."
+        )
     return x0
 
 
+def _check_save_times(ts, t0, t1, dtype):
+    """Save times as a 1-D array, finite, strictly increasing, inside [t0, t1]."""
+    if ts is None:
+        return jnp.zeros((0,), dtype)
+    _check_state(ts, "ts", size=np.shape(ts)[-1] if np.ndim(ts) else -1)
+    save_ts = jnp.asarray(ts, dtype=dtype)
+    if save_ts.ndim != 1:
+        raise ValueError(f"ts must be one-dimensional, got shape {save_ts.shape}.")
+    try:
+        concrete = np.asarray(save_ts)
+    except jax.errors.TracerArrayConversionError:
+        return save_ts
+    if concrete.size and (
+        np.any(np.diff(concrete) <= 0) or concrete[0] < t0 or concrete[-1] > t1
+    ):
+        raise ValueError(
+            f"ts must be strictly increasing and inside [t0, t1] = [{t0}, {t1}]."
+        )
+    return save_ts
+
+
 def _check_positive_int(name, value):
-    if int(value) != value or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value}.")
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        if not (isinstance(value, float | np.floating) and float(value).is_integer()):
+            raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+    if value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
 
 
 def as_results(code) -> RESULTS:
@@ -139,24 +215,11 @@ def simulate(
     _check_tolerances(rtol, atol)
     _check_positive_int("max_steps", max_steps)
     _check_positive_int("max_events", max_events)
-    if not (np.isfinite(t0) and np.isfinite(t1)) or t1 <= t0:
-        raise ValueError(f"need finite t0 < t1, got t0={t0}, t1={t1}.")
-    x0 = _check_state(x0)
+    t0 = _check_time("t0", t0)
+    t1 = _check_time("t1", t1, low=t0)
+    x0 = _check_state(x0, throw=throw)
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0)
-    if ts is None:
-        save_ts = jnp.zeros((0,))
-    else:
-        save_ts = jnp.asarray(ts, dtype=flat_x0.dtype)
-        if save_ts.ndim != 1:
-            raise ValueError("ts must be one-dimensional.")
-        try:
-            concrete = np.asarray(save_ts)
-        except jax.errors.TracerArrayConversionError:
-            concrete = None
-        if concrete is not None and (
-            np.any(np.diff(concrete) <= 0) or concrete[0] < t0 or concrete[-1] > t1
-        ):
-            raise ValueError("ts must be strictly increasing and inside [t0, t1].")
+    save_ts = _check_save_times(ts, t0, t1, flat_x0.dtype)
     opts = _Options(
         rtol=float(rtol),
         atol=float(atol),

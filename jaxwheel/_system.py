@@ -6,14 +6,21 @@ smooth field for each side of $\Sigma$ and for sticking (mode $s = +1, -1, 0$), 
 the force $R(x)$ that the friction must balance on $\Sigma$. The rules (Filippov's
 convex method specialised to dry friction, MODEL.md):
 
-- arriving on $\Sigma$ from side $s$: cross into $-s$ if $sR > F_s$, else stick;
+- arriving on $\Sigma$ from side $s$: stick if $|R| < F_s$ (both fields point into
+  $\Sigma$); otherwise cross into $-s$ if $sR > 0$ (both fields point to $-s$), or
+  return into side $s$ if $sR < 0$ (both point back to $s$: a tangency, or
+  integration error in a tiny slip);
 - stuck: leave into the side $\operatorname{sign}(-R)$ once $|R|$ reaches $F_s$.
+
+A stick phase is therefore only ever entered with $|R| < F_s$, so its exit function
+$F_s - |R|$ starts positive and its zero is found.
 """
 
 import abc
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from ._coefficients import Coefficients
@@ -81,6 +88,26 @@ class AbstractFilippovSystem(eqx.Module):
         $R = 2F_y + 2K_s y$, the force the dampers must balance.
         """
 
+    def fast_rate(self, x: tuple):
+        r"""An estimate of the field's fastest rate $\rho$ [1/s] (the spectral radius
+        of its Jacobian) over the motion that starts at `x`.
+
+        The integrator bounds its steps by $2/\rho$, inside the explicit stability
+        region ($|h\lambda| \lesssim 3.3$ for Dopri5): the step-size controller sees
+        only the state's error, which vanishes at an exact equilibrium, and the
+        tangents of `jax.jvp` (not error-controlled) would otherwise be integrated
+        with steps on which their fast modes blow up. The default is the spectral
+        radius of the Jacobian of $f_{+1}$ at `x`; override it where the field is
+        stiffer elsewhere than at the start.
+
+        **Arguments:**
+
+        - `x`: the initial state, a tuple of the four components (scalars).
+
+        **Returns:** $\rho \ge 0$, a scalar (0 or non-finite: no bound).
+        """
+        return _field_spectral_radius(self, x)
+
     def after_event(self, x: tuple, mode):
         r"""Apply the rules at an event state `x` reached in `mode`.
 
@@ -98,18 +125,49 @@ class AbstractFilippovSystem(eqx.Module):
         return new, kind, self.field(x, new.astype(x[0].dtype))
 
 
+def _field_spectral_radius(system, x, squarings: int = 10):
+    r"""Spectral radius of the Jacobian of the +1 field at `x`, by Gelfand's formula
+    $\rho = \lim \|J^{2^k}\|^{2^{-k}}$ with the matrix rescaled at each squaring (no
+    eigenvalue solver: it runs per lane and on any backend). Mixed state units make
+    $\|J\|$ a poor bound, but their effect on the estimate is raised to $2^{-k}$."""
+    system, x = jax.lax.stop_gradient((system, x))
+    n = len(x)
+
+    def field(v):
+        return jnp.stack(system.field(tuple(v[i] for i in range(n)), 1.0 + 0 * v[0]))
+
+    a = jax.jacfwd(field)(jnp.stack(x))
+    log_rho = jnp.zeros((), a.dtype)
+    for k in range(squarings):
+        size = jnp.max(jnp.abs(a))
+        ok = (size > 0) & jnp.isfinite(size)
+        size = jnp.where(ok, size, 1.0)
+        log_rho = log_rho + jnp.where(ok, jnp.log(size), -jnp.inf) / 2**k
+        a = a / size
+        a = a @ a
+    log_rho = log_rho + jnp.log(jnp.maximum(jnp.max(jnp.abs(a)), 1e-300)) / 2**squarings
+    return jnp.where(jnp.isfinite(log_rho), jnp.exp(log_rho), 0.0)
+
+
 def filippov_rule(mode, r, bound):
-    """The mode after an event in `mode` with force `r` on Sigma, and its kind."""
-    sliding_new = jnp.where(mode * r > bound, -mode, 0)
-    leave_new = jnp.where(r < 0, 1, -1)
-    new = jnp.where(mode == 0, leave_new, sliding_new).astype(jnp.int32)
+    r"""The mode after an event in `mode` with force `r` on $\Sigma$, and its kind.
+
+    From side $s = \pm 1$: stick if $|R| < F_s$, else $-s$ (crossing) if $sR > 0$,
+    else $s$ (returning). From stick ($s = 0$): $\operatorname{sign}(-R)$."""
+    leave = jnp.where(r < 0, 1, -1)  # the side both fields point to when |R| > F_s
+    arrive = jnp.where(jnp.abs(r) < bound, 0, leave)
+    new = jnp.where(mode == 0, leave, arrive).astype(jnp.int32)
     kind = jnp.where(
         mode == 0,
         jnp.where(new > 0, SigmaKind.LEAVING_UP, SigmaKind.LEAVING_DOWN),
         jnp.where(
             new == 0,
             SigmaKind.STICK,
-            jnp.where(new > 0, SigmaKind.CROSSING_UP, SigmaKind.CROSSING_DOWN),
+            jnp.where(
+                new == mode,
+                SigmaKind.RETURNING,
+                jnp.where(new > 0, SigmaKind.CROSSING_UP, SigmaKind.CROSSING_DOWN),
+            ),
         ),
     )
     return new, kind.astype(jnp.int32)
@@ -163,6 +221,12 @@ class WheelsetSystem(AbstractFilippovSystem):
     def switching_force(self, x):
         c = self.coefficients
         return 2 * creep_forces_parts(*x, c)[1] + c.two_ks * x[0]
+
+    def fast_rate(self, x):
+        # at zero creepage the creep law is steepest (its slope F_R/xi_R = C falls
+        # as it saturates), so the linearisation at the origin bounds the rates of
+        # every state (the friction law adds (F_s - F_k) alpha / m ~ 10 /s)
+        return _field_spectral_radius(self, tuple(jnp.zeros_like(c) for c in x))
 
     def after_event(self, x, mode):
         # one creep-force evaluation serves both R and the new field
