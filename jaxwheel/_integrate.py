@@ -675,6 +675,9 @@ def _init_lane(system, x0, t0, mode0, dt0, save_ts, alg, opts) -> _Lane:
     # once: its exit function F_s - |R| would never change sign
     mode = jnp.where((mode0 == 2) | ((mode0 == 0) & (start != 0)), start, mode0)
     mode = mode.astype(jnp.int32)
+    # a stuck lane is on Sigma: x2 = 0 with no tangent (a perturbed x2 slides back
+    # into stick, so the flow does not depend on it to first order)
+    x = (x[0], jnp.where(mode == 0, 0.0, x[1]), *x[2:])
     f = lambda x: system.field(x, mode.astype(dtype))  # noqa: E731
     rate = system.fast_rate(x)
     dt_max = jnp.where((rate > 0) & jnp.isfinite(rate), 2.0 / rate, jnp.inf)
