@@ -18,7 +18,9 @@ of its mirror orbit, and its largest Lyapunov exponent where they are known) dec
   $\sigma$ the standard error of the estimate (batch means) and $z$ the confidence
   (3 by default, about 99.9 % one-sided for a normal error);
 - otherwise **undecided** (a period above `max_period`, a transient still decaying,
-  or no exponent to decide with).
+  or no exponent to decide with);
+- **failed** overrides all of these for a run that stopped at a step or event limit
+  or diverged (`failed`): its points are not the attractor's.
 
 **Symmetry.** The wheelset is odd-symmetric ($x \mapsto -x$ maps orbits to orbits).
 The paper's section $\{\dot y = 0, y \ge 0\}$ only sees the maxima of $y$, whose mirror
@@ -29,6 +31,7 @@ same set as those of the run from $x_0$. A diagram that sweeps $x_0$ and its mir
 has both.
 """
 
+import dataclasses
 import enum
 
 import equinox as eqx
@@ -36,11 +39,13 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Complex
 
-from ._custom_types import Array, ArrayLike, Float, Int
+from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._integrate import EventDrivenSolver
-from ._params import WheelsetParams
+from ._params import field_names, WheelsetParams
 from ._poincare import poincare
+from ._solution import RESULTS
 from ._system import AbstractFilippovSystem
 
 
@@ -72,6 +77,7 @@ class AttractorKind(enum.IntEnum):
     QUASIPERIODIC = 2
     CHAOTIC = 3
     UNDECIDED = 4
+    FAILED = 5
 
 
 class Symmetry(enum.IntEnum):
@@ -90,6 +96,43 @@ class Symmetry(enum.IntEnum):
     UNKNOWN = 0
     SYMMETRIC = 1
     ASYMMETRIC = 2
+
+
+# The one place where an attractor kind is put into words: `Classification.describe`,
+# `BifurcationDiagram.kinds`/`segments` and the plot's strip all read these.
+KIND_WORDS: dict[AttractorKind, str] = {
+    AttractorKind.STATIONARY: "stationary",
+    AttractorKind.PERIODIC: "period-{period}",
+    AttractorKind.QUASIPERIODIC: "quasi-periodic",
+    AttractorKind.CHAOTIC: "chaotic",
+    AttractorKind.UNDECIDED: "undecided",
+    AttractorKind.FAILED: "failed",
+}
+_KIND_DETAILS = {
+    AttractorKind.QUASIPERIODIC: " (invariant closed curve)",
+    AttractorKind.UNDECIDED: " (aperiodic points)",
+    AttractorKind.FAILED: " (the run stopped at a limit or diverged)",
+}
+
+
+def kind_in_words(kind: int, period: int, symmetry: int, detail: bool = False) -> str:
+    """One classified run in words, e.g. `"symmetric period-1"`, `"failed"`.
+
+    The symmetry is prefixed where it is known and means something (not for an
+    undecided or failed run); `detail` appends what quasi-periodic, undecided and
+    failed rest on.
+    """
+    kind = AttractorKind(int(kind))
+    text = KIND_WORDS[kind].format(period=int(period))
+    symmetry = Symmetry(int(symmetry))
+    if symmetry != Symmetry.UNKNOWN and kind not in (
+        AttractorKind.UNDECIDED,
+        AttractorKind.FAILED,
+    ):
+        text = f"{symmetry.name.lower()} {text}"
+    if detail:
+        text += _KIND_DETAILS.get(kind, "")
+    return text
 
 
 class Classification(eqx.Module):
@@ -111,6 +154,12 @@ class Classification(eqx.Module):
         the cyclic order (0 on an invariant closed curve).
     - `mirror_distance`: how far the mirror orbit's points are from the orbit's,
         relative to the threshold (<= 1: symmetric).
+    - `multipliers`: for a period decided by shooting (`refined`), the nontrivial
+        Floquet multipliers of $P^k$ at the orbit found, by decreasing modulus,
+        shape `(*batch, 3)`; NaN otherwise.
+    - `refined`: the points had not converged, but clustered into $k$ groups, and
+        shooting on $P^k$ from a cluster point decided the run (see
+        [`jaxwheel.classify_attractor`][]).
 
     **Example:**
 
@@ -133,6 +182,8 @@ class Classification(eqx.Module):
     num_points: Int[Array, "*batch"]
     curve_violations: Float[Array, "*batch"]
     mirror_distance: Float[Array, "*batch"]
+    multipliers: Complex[Array, "*batch 3"]
+    refined: Bool[Array, "*batch"]
 
     def describe(self) -> str:
         """One line in words (for an unbatched result).
@@ -143,16 +194,10 @@ class Classification(eqx.Module):
         `"chaotic; largest exponent 0.5 +- 0.01 (> 0 by 50.0 standard errors)"`).
         """
         kind = AttractorKind(int(self.kind))
-        text = {
-            AttractorKind.STATIONARY: "stationary",
-            AttractorKind.PERIODIC: f"period-{int(self.period)}",
-            AttractorKind.QUASIPERIODIC: "quasi-periodic (invariant closed curve)",
-            AttractorKind.CHAOTIC: "chaotic",
-            AttractorKind.UNDECIDED: "undecided (aperiodic points)",
-        }[kind]
-        symmetry = Symmetry(int(self.symmetry))
-        if symmetry != Symmetry.UNKNOWN:
-            text = f"{symmetry.name.lower()} {text}"
+        text = kind_in_words(kind, self.period, self.symmetry, detail=True)
+        if bool(self.refined):
+            mu = float(np.max(np.abs(np.asarray(self.multipliers))))
+            text += f" (by shooting on P^{int(self.period)}: |multiplier| <= {mu:.3g})"
         lam = float(self.largest_exponent)
         if np.isfinite(lam):
             sigma = float(self.exponent_stderr)
@@ -289,6 +334,7 @@ def classify_points(
     mirror_points: Float[ArrayLike, "*batch nsample d"] | None = None,
     largest_exponent: Float[ArrayLike, "*batch"] | None = None,
     exponent_stderr: Float[ArrayLike, "*batch"] | None = None,
+    failed: Bool[ArrayLike, "*batch"] | None = None,
     rtol: float = 1e-3,
     atol: float = 1e-9,
     max_period: int | None = None,
@@ -315,6 +361,10 @@ def classify_points(
     - `largest_exponent`, `exponent_stderr`: $\lambda_1$ and its standard error
         (e.g. from [`jaxwheel.lyapunov_spectrum`][]); needed to call an attractor
         chaotic.
+    - `failed`: a mask of the runs that did not finish normally (a step or event
+        limit, a non-finite state: a [`jaxwheel.RESULTS`][] failure). Their points
+        say nothing about an attractor, so their kind is `FAILED` and their symmetry
+        `UNKNOWN`, whatever the points look like.
     - `rtol`, `atol`: two points are equal when every component differs by less
         than `rtol * scale_c + atol`, with `scale_c` the largest $|p_c|$ of the set.
         Section points of a converged wheelset cycle at integration tolerance 1e-7
@@ -375,11 +425,14 @@ def classify_points(
                 f"mirror_points must have the shape of points {points.shape}, got "
                 f"{mirror_points.shape}."
             )
+    failed = jnp.zeros(batch, bool) if failed is None else failed
+    failed = jnp.broadcast_to(jnp.asarray(failed, bool), batch)
     return _classify(
         points,
         mirror_points,
         lam,
         sigma,
+        failed,
         _Thresholds(
             rtol=float(rtol),
             atol=float(atol),
@@ -411,7 +464,7 @@ class _Thresholds(eqx.Module):
 
 
 @eqx.filter_jit
-def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
+def _classify(points, mirror, lam, sigma, failed, o: _Thresholds) -> Classification:
     batch = points.shape[:-2]
     valid = jnp.all(jnp.isfinite(points), axis=-1)
     safe = jnp.where(valid[..., None], points, 0.0)
@@ -436,8 +489,9 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
     near_zero = ~has_lam | (jnp.abs(lam) <= margin)
     curve = (violations <= o.curve_tol) & ~_drifts(safe, valid, tol)
     kind = jnp.select(
-        [stationary, period > 0, chaotic, near_zero & curve],
+        [failed, stationary, period > 0, chaotic, near_zero & curve],
         [
+            AttractorKind.FAILED,
             AttractorKind.STATIONARY,
             AttractorKind.PERIODIC,
             AttractorKind.CHAOTIC,
@@ -460,7 +514,7 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
         )
         mirror_stationary = jnp.sum(mirror_valid, axis=-1) < o.min_points
         symmetry = jnp.where(
-            stationary | mirror_stationary,
+            failed | stationary | mirror_stationary,
             Symmetry.UNKNOWN,
             jnp.where(mirror_distance <= 1.0, Symmetry.SYMMETRIC, Symmetry.ASYMMETRIC),
         ).astype(jnp.int32)
@@ -475,6 +529,8 @@ def _classify(points, mirror, lam, sigma, o: _Thresholds) -> Classification:
         num_points=num_points,
         curve_violations=violations,
         mirror_distance=mirror_distance,
+        multipliers=jnp.full(batch + (3,), jnp.nan, jnp.result_type(complex)),
+        refined=jnp.zeros(batch, bool),
     )
 
 
@@ -492,6 +548,110 @@ def wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence) -> dict
     )
 
 
+# Refinement by shooting: the last half of each of the k groups of points (by index
+# mod k) must be this many times tighter than the least distance between groups
+# (relative to the point set's scale), and at most this many periods are shot.
+_CLUSTER_SEPARATION = 4.0
+_MAX_SHOTS = 3
+
+
+def _clustered_periods(z: np.ndarray, max_period: int, tol: float) -> list:
+    """The periods $k$ at which the valid points `z` (n, d), split by index mod $k$
+    into $k$ groups, form $k$ separate clusters each converging (its steps
+    shrinking), least first; each group needs 3 points. `tol`: relative distance
+    below which two clusters are one."""
+    n = z.shape[0]
+    scale = np.max(np.abs(z), axis=0)
+    z = z / np.where(scale > 0, scale, 1.0)
+    out = []
+    for k in range(1, max_period + 1):
+        if n < 3 * k:
+            break
+        # groups aligned with the end, so each ends at one of the last k points
+        groups = [z[(n - 1 - j) % k :: k] for j in range(k)]
+        centres = np.array([g[-1] for g in groups])
+        spread = max(np.max(np.abs(g[len(g) // 2 :] - g[-1])) for g in groups)
+        steps = [np.max(np.abs(np.diff(g, axis=0)), axis=1) for g in groups]
+        converging = all(st[-1] <= st[0] for st in steps)
+        if k == 1:
+            separation = 1.0
+        else:
+            d = np.max(np.abs(centres[:, None] - centres[None]), axis=-1)
+            separation = np.min(d[~np.eye(k, dtype=bool)])
+        tight = _CLUSTER_SEPARATION * spread < separation
+        if converging and separation > tol and tight:
+            out.append((k, separation))
+    return out
+
+
+def _shoot_clusters(points, lanes, params_of, max_period, tol):
+    """Decide the runs `lanes` (an index array into the batch of `points`) whose
+    section points cluster into $k$ groups: shoot on $P^k$ (Newton,
+    [`jaxwheel.periodic_orbit`][]) from the latest point, and take period $k$ when
+    the orbit found has $k$ distinct points, one near each cluster, and is stable.
+
+    **Returns:** `(decided, period, multipliers)` over the batch of `points`.
+    """
+    from ._periodic import periodic_orbit, ShootingResult
+
+    batch = points.shape[:-2]
+    decided = np.zeros(batch, bool)
+    period = np.zeros(batch, np.int32)
+    multipliers = np.full(batch + (3,), np.nan, complex)
+    for lane in lanes:
+        lane = tuple(int(i) for i in lane)
+        p = points[lane]
+        p = p[np.all(np.isfinite(p), axis=-1)][:, [0, 2, 3]]  # section coordinates
+        if len(p) < 3:
+            continue
+        scale = np.max(np.abs(p), axis=0)
+        scale = np.where(scale > 0, scale, 1.0)
+        for k, separation in _clustered_periods(p, max_period, tol)[:_MAX_SHOTS]:
+            orbit = periodic_orbit(params_of(lane), p[-k], k=k, throw=False)
+            if orbit.result != ShootingResult.successful:
+                continue
+            o = np.asarray(orbit.points) / scale
+            own = np.max(np.abs(o[:, None] - o[None]), axis=-1)
+            own = np.where(np.eye(k, dtype=bool), np.inf, own)
+            near = np.max(np.abs(p[-k:, None] / scale - o[None]), axis=-1)
+            reach = 0.5 * separation if k > 1 else 0.1
+            if np.min(own) <= tol or np.max(np.min(near, axis=1)) > reach:
+                continue  # a lower period, or another orbit than the run's
+            if bool(orbit.stable):
+                decided[lane] = True
+                period[lane] = k
+                multipliers[lane] = np.asarray(orbit.map_multipliers)
+                break
+    return decided, period, multipliers
+
+
+def apply_shooting(c: Classification, shot) -> Classification:
+    """`c` with the runs decided by `_shoot_clusters` periodic."""
+    decided, period, multipliers = (np.asarray(a) for a in shot)
+    return dataclasses.replace(
+        c,
+        kind=jnp.where(decided, AttractorKind.PERIODIC, c.kind).astype(jnp.int32),
+        period=jnp.where(decided, period, c.period).astype(jnp.int32),
+        multipliers=jnp.where(decided[..., None], multipliers, c.multipliers),
+        refined=jnp.asarray(decided),
+    )
+
+
+def refine_undecided(c: Classification, points, params_of, *, rtol: float):
+    """Shoot the undecided runs of `c` whose points cluster (`_shoot_clusters`).
+
+    `params_of(index)`: the scalar parameters of the run at a batch index.
+    **Returns:** `(classification, shot)`; `shot` re-applies the same decisions to a
+    later classification of the same points (`apply_shooting`).
+    """
+    points = np.asarray(points)
+    lanes = np.argwhere(np.asarray(c.kind) == AttractorKind.UNDECIDED)
+    max_period = points.shape[-2] // 2
+    tol = min(_CLUSTER_FACTOR * rtol, 0.1)
+    shot = _shoot_clusters(points, lanes, params_of, max_period, tol)
+    return apply_shooting(c, shot), shot
+
+
 def classify_attractor(
     params: WheelsetParams | AbstractFilippovSystem,
     x0: Float[ArrayLike, "*batch 4"],
@@ -506,6 +666,7 @@ def classify_attractor(
     zero_tol: float = 0.01,
     confidence: float = 3.0,
     solver: EventDrivenSolver = EventDrivenSolver(),
+    refine: bool = True,
 ) -> Classification:
     r"""Classify the attractor the wheelset reaches from `x0`.
 
@@ -516,6 +677,14 @@ def classify_attractor(
     points are not periodic or stationary computes $\lambda_1$ by the QR method
     ([`jaxwheel.lyapunov_spectrum`][], over `exponent_time` seconds from the end of
     the section run, renormalised every `interval`) to tell chaos from a torus.
+
+    With `refine`, an undecided run whose points already form $k$ separate,
+    converging clusters (a period-$k$ orbit approached slowly, as near a period
+    doubling) is decided by shooting: Newton's method on $P^k(z) = z$
+    ([`jaxwheel.periodic_orbit`][]) from its latest point; if the orbit found has
+    one point near each cluster and is stable, the run is period-$k$ with that
+    orbit's multipliers (`refined`, `multipliers`); if not, it stays undecided
+    (not periodic), for the exponent to decide.
 
     **Arguments:**
 
@@ -533,6 +702,8 @@ def classify_attractor(
     - `zero_tol`, `confidence`: chaotic when $\lambda_1 >$ `zero_tol` +
         `confidence` $\sigma$ (as in [`jaxwheel.classify_points`][]).
     - `solver`: the [`jaxwheel.EventDrivenSolver`][] of every integration.
+    - `refine`: decide clustered undecided runs by shooting (above); needs
+        [`jaxwheel.WheelsetParams`][] or an unbatched system.
 
     **Returns:** a [`jaxwheel.Classification`][] with the batch shape of `x0` and the
     parameters broadcast.
@@ -566,11 +737,29 @@ def classify_attractor(
         throw=False,
     )
     options = wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence)
+    # fewer points than asked by t_max is a stationary orbit, not a failure
+    code = jnp.asarray(sec.result._value)
+    failed = (code != 0) & (code != RESULTS.max_time_reached._value)
     points = sec.points[..., 0, :, :]
-    mirror = sec.points[..., 1, :, :]
+    mirror = jnp.where(failed[..., 1, None, None], jnp.nan, sec.points[..., 1, :, :])
+    options["failed"] = failed[..., 0]
     first = classify_points(points, mirror_points=mirror, **options)
-    undecided = (first.kind != AttractorKind.STATIONARY) & (
-        first.kind != AttractorKind.PERIODIC
+    shot = None
+    batch = first.kind.shape
+    if refine and (isinstance(params, WheelsetParams) or not batch):
+        if isinstance(params, WheelsetParams):
+            leaves = {
+                n: np.broadcast_to(np.asarray(getattr(params, n)), batch)
+                for n in field_names()
+            }
+            params_of = lambda i: WheelsetParams(  # noqa: E731
+                **{n: float(a[i]) for n, a in leaves.items()}
+            )
+        else:
+            params_of = lambda i: params  # noqa: E731
+        first, shot = refine_undecided(first, points, params_of, rtol=rtol)
+    undecided = (first.kind == AttractorKind.QUASIPERIODIC) | (
+        first.kind == AttractorKind.UNDECIDED
     )
     if not bool(jnp.any(undecided)):
         return first
@@ -585,10 +774,11 @@ def classify_attractor(
         solver=solver,
         throw=False,
     )
-    return classify_points(
+    second = classify_points(
         points,
         mirror_points=mirror,
         largest_exponent=spec.exponents[..., 0],
         exponent_stderr=spec.stderr[..., 0],
         **options,
     )
+    return second if shot is None else apply_shooting(second, shot)

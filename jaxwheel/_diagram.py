@@ -20,8 +20,11 @@ diagram and in its netCDF file.
 """
 
 import dataclasses
+import hashlib
 import json
 import pathlib
+import zipfile
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -31,9 +34,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._classify import (
+    apply_shooting,
     AttractorKind,
     Classification,
     classify_points,
+    kind_in_words,
+    refine_undecided,
     Symmetry,
     wheelset_thresholds,
 )
@@ -41,8 +47,9 @@ from ._custom_types import Array, Float, Int
 from ._integrate import EventDrivenSolver
 from ._lyapunov import lyapunov_spectrum
 from ._params import field_names, WheelsetParams
-from ._poincare import poincare
+from ._poincare import _run_section
 from ._solution import RESULTS
+from ._user_warning import warn_user
 
 
 _DIRECTIONS = ("up", "down", "independent")
@@ -61,9 +68,11 @@ class BifurcationDiagram(eqx.Module):
     - `num_points`: `(ndir, nval, nic)` how many are valid (0: stationary).
     - `final_states`: `(ndir, nval, nic, 4)` the state each run ended in (the start
         of the next value in a continuation sweep).
-    - `result`: `(ndir, nval, nic)` [`jaxwheel.RESULTS`][] codes
-        (`max_time_reached` where fewer than `nsample` points came: a stationary or
-        very slow orbit).
+    - `result`: `(ndir, nval, nic)` [`jaxwheel.RESULTS`][] codes: `successful` for
+        every run that reached its end without failure, whether it found `nsample`
+        points or fewer (a stationary or very slow orbit: `num_points` says how
+        many); any other code is a failed run (a step or event limit, a non-finite
+        state), classified `FAILED`.
     - `final_times`: `(ndir, nval, nic)` the simulated time of each run.
     - `x0`: `(nic, 4)` the initial states.
     - `directions`, `parameter`, `transient`, `rtol`, `atol`, `base`: how it was
@@ -109,15 +118,21 @@ class BifurcationDiagram(eqx.Module):
         `num_points`, `final_states`, `result`, `final_times`, `x0` and, when
         classified, the [`jaxwheel.Classification`][] fields `kind`, `period`,
         `num_clusters`, `symmetry`, `largest_exponent`, `exponent_stderr`,
-        `curve_violations`, `mirror_distance` (codes explained in the attributes
+        `curve_violations`, `mirror_distance` (codes also listed in the attributes
         `kind_codes`, `symmetry_codes`). The value dimension is named after the
         swept parameter (e.g. `speed`) and is a coordinate, as are `direction` and
         `component` (`y`, `ydot`, `psi`, `psidot`); the attributes hold `parameter`,
         `transient`, `rtol`, `atol` and every other parameter as `param_<name>`.
+        Following the CF conventions, every variable and coordinate has a
+        `long_name`, every quantity its `units` (UDUNITS strings; the state arrays,
+        whose components differ, give them per component), and the code variables
+        `result`, `kind` and `symmetry` their `flag_values` and `flag_meanings`.
         """
         import xarray as xr
 
         attrs = {
+            "Conventions": "CF-1.10",
+            "title": f"jaxwheel bifurcation diagram over {self.parameter}",
             "parameter": self.parameter,
             "transient": self.transient,
             "rtol": self.rtol,
@@ -140,21 +155,30 @@ class BifurcationDiagram(eqx.Module):
         if self.classification is not None:
             for name in _CLASSIFICATION_FIELDS:
                 data[name] = (dims, np.asarray(getattr(self.classification, name)))
+            c = self.classification
+            data["refined"] = (dims, np.asarray(c.refined).astype(np.int8))
+            mu = np.asarray(c.multipliers)
+            data["multipliers_real"] = (dims + ("multiplier",), mu.real)
+            data["multipliers_imag"] = (dims + ("multiplier",), mu.imag)
             attrs["kind_codes"] = ", ".join(
                 f"{k.value} {k.name.lower()}" for k in AttractorKind
             )
             attrs["symmetry_codes"] = ", ".join(
                 f"{k.value} {k.name.lower()}" for k in Symmetry
             )
-        return xr.Dataset(
+        ds = xr.Dataset(
             data_vars=data,
             coords={
                 "direction": list(self.directions),
                 self.parameter: np.asarray(self.values),
-                "component": ["y", "ydot", "psi", "psidot"],
+                "component": list(_COMPONENTS),
             },
             attrs=attrs,
         )
+        for name, meta in _variable_attrs(self.parameter).items():
+            if name in ds.variables:
+                ds[name].attrs.update(meta)
+        return ds
 
     def save(self, path) -> None:
         """Write the diagram to a netCDF file (see `to_xarray`).
@@ -180,12 +204,55 @@ class BifurcationDiagram(eqx.Module):
         included when one was saved (its `confidence` recomputed as
         $\lambda_1/\sigma$). The swept field of `base` is set to the first grid
         value (the file does not keep the original one).
+
+        **Raises:** `FileNotFoundError` for a missing file; `ValueError` saying the
+        file is not a jaxwheel diagram, and what it lacks, for anything else (a text,
+        image or `.npz` file, another program's netCDF, a diagram missing a
+        variable or attribute).
         """
         import xarray as xr
 
-        with xr.open_dataset(path) as ds:
-            ds = ds.load()
-        parameter = ds.attrs["parameter"]
+        path = pathlib.Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no diagram file {path}.")
+        try:
+            with xr.open_dataset(path, decode_times=False) as ds:
+                ds = ds.load()
+        except Exception as e:  # noqa: BLE001 (every backend raises its own)
+            raise ValueError(
+                f"{path} is not a jaxwheel diagram: it cannot be read as netCDF "
+                f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})."
+            ) from None
+        missing = [a for a in _REQUIRED_ATTRS if a not in ds.attrs]
+        parameter = ds.attrs.get("parameter")
+        if parameter is not None:
+            if parameter not in field_names():
+                raise ValueError(
+                    f"{path} is not a jaxwheel diagram: its parameter {parameter!r} "
+                    "is no WheelsetParams field."
+                )
+            missing += [
+                f"param_{n}"
+                for n in field_names()
+                if n != parameter and f"param_{n}" not in ds.attrs
+            ]
+        variables = list(_REQUIRED_VARIABLES)
+        variables += ["direction"] + ([parameter] if parameter is not None else [])
+        if "kind" in ds.variables:
+            variables += list(_CLASSIFICATION_FIELDS)
+        absent = [v for v in variables if v not in ds.variables]
+        if missing or absent or ds.attrs.get("source") != "jaxwheel":
+            what = []
+            if ds.attrs.get("source") != "jaxwheel":
+                what.append("the attribute source = 'jaxwheel'")
+            if absent:
+                what.append("the variable(s) " + ", ".join(absent))
+            if missing:
+                what.append("the attribute(s) " + ", ".join(missing))
+            raise ValueError(
+                f"{path} is not a jaxwheel diagram (BifurcationDiagram.save writes "
+                f"one): it lacks {'; '.join(what)}."
+            )
         base = {n: ds.attrs[f"param_{n}"] for n in field_names() if n != parameter}
         values = ds[parameter].values
         base[parameter] = float(values[0])
@@ -212,9 +279,9 @@ class BifurcationDiagram(eqx.Module):
 
         **Returns:** a list with one list of strings per direction (in the order of
         `directions`), one string per grid value: `"stationary"`, `"period-k"`,
-        `"quasi-periodic"`, `"chaotic"` or `"undecided"`, prefixed by `"symmetric"`
-        or `"asymmetric"` where the symmetry is known; `[]` if the diagram was not
-        classified.
+        `"quasi-periodic"`, `"chaotic"`, `"undecided"` or `"failed"` (the run stopped
+        at a limit or diverged), prefixed by `"symmetric"` or `"asymmetric"` where
+        the symmetry is known; `[]` if the diagram was not classified.
         """
         if self.classification is None:
             return []
@@ -234,7 +301,8 @@ class BifurcationDiagram(eqx.Module):
             its name: `diag.directions.index("down")`).
 
         **Returns:** a list of `(first, last, words)`: the first and last grid values
-        (floats) of each run of consecutive values with the same words of
+        (floats, rounded to the grid's precision: 56.25, not 56.24999999999999) of
+        each run of consecutive values with the same words of
         [`jaxwheel.BifurcationDiagram.kinds`][], in increasing order; `[]` if the
         diagram was not classified.
         """
@@ -242,6 +310,7 @@ class BifurcationDiagram(eqx.Module):
         if not kinds:
             return []
         values = np.asarray(self.values)
+        values = np.round(values, _grid_rounding(values))
         out = []
         for v, words in enumerate(kinds[direction]):
             if out and out[-1][2] == words:
@@ -263,19 +332,140 @@ _CLASSIFICATION_FIELDS = (
 )
 
 
+_COMPONENTS = ("y", "ydot", "psi", "psidot")
+_STATE_UNITS = "y: m, ydot: m s-1, psi: rad, psidot: rad s-1"
+_REQUIRED_ATTRS = ("parameter", "transient", "rtol", "atol")
+_REQUIRED_VARIABLES = (
+    "points",
+    "num_points",
+    "final_states",
+    "result",
+    "final_times",
+    "x0",
+    "component",
+)
+# UDUNITS strings of the WheelsetParams fields (their docstring gives the same)
+_PARAM_UNITS = {
+    "speed": "m s-1",
+    "mass": "kg",
+    "yaw_inertia": "kg m2",
+    "half_gauge": "m",
+    "creep_constant": "N",
+    "spring_stiffness": "N m-1",
+    "lateral_contact": "1",
+    "longitudinal_contact": "1",
+    "rolling_radius": "m",
+    "conicity": "1",
+    "adhesion_force": "N",
+    "friction_velocity_scale": "s m-1",
+    "static_friction": "N",
+    "kinetic_friction": "N",
+}
+
+
+def _flags(codes: dict[str, int]) -> dict:
+    """CF flag attributes of a code variable: its values and their meanings."""
+    return {
+        "flag_values": np.array(list(codes.values()), dtype=np.int32),
+        "flag_meanings": " ".join(codes),
+    }
+
+
+def _variable_attrs(parameter: str) -> dict[str, dict]:
+    """CF attributes (long_name, units, flags) of every variable and coordinate."""
+    results = {n: int(item._value) for n, item in RESULTS._name_to_item.items()}
+    state = {"units": _STATE_UNITS}
+    return {
+        "direction": {"long_name": "sweep direction (up, down or independent)"},
+        parameter: {
+            "long_name": f"swept parameter {parameter} (WheelsetParams field)",
+            "units": _PARAM_UNITS[parameter],
+        },
+        "component": {"long_name": "state component y, ydot, psi, psidot"},
+        "points": {
+            "long_name": "Poincare section points on ydot = 0, y >= 0 from ydot > 0 "
+            "(NaN past num_points)",
+            **state,
+        },
+        "num_points": {"long_name": "number of valid section points", "units": "1"},
+        "final_states": {"long_name": "state at the end of the run", **state},
+        "result": {
+            "long_name": "result code of the run (jaxwheel.RESULTS); successful also "
+            "for a run with fewer points than asked (stationary)",
+            **_flags(results),
+        },
+        "final_times": {
+            "long_name": "simulated time at the end of the run",
+            "units": "s",
+        },
+        "x0": {"long_name": "initial states (with their mirrors)", **state},
+        "kind": {
+            "long_name": "attractor kind (jaxwheel.AttractorKind)",
+            **_flags({k.name.lower(): k.value for k in AttractorKind}),
+        },
+        "period": {
+            "long_name": "period of a periodic attractor in returns to the section "
+            "(0 if not periodic)",
+            "units": "1",
+        },
+        "num_clusters": {
+            "long_name": "distinct section points within the cluster tolerance",
+            "units": "1",
+        },
+        "symmetry": {
+            "long_name": "mirror symmetry of the attractor (jaxwheel.Symmetry)",
+            **_flags({k.name.lower(): k.value for k in Symmetry}),
+        },
+        "largest_exponent": {
+            "long_name": "largest Lyapunov exponent (NaN: not computed)",
+            "units": "s-1",
+        },
+        "exponent_stderr": {
+            "long_name": "standard error of the largest Lyapunov exponent",
+            "units": "s-1",
+        },
+        "curve_violations": {
+            "long_name": "fraction of cyclic-order violations of the section map",
+            "units": "1",
+        },
+        "mirror_distance": {
+            "long_name": "distance of the mirror run's points relative to the "
+            "symmetry threshold (<= 1: symmetric)",
+            "units": "1",
+        },
+        "refined": {
+            "long_name": "period decided by shooting on P^k from clustered points",
+            **_flags({"from_the_points": 0, "by_shooting": 1}),
+        },
+        "multipliers_real": {
+            "long_name": "real part of the Floquet multipliers of P^k of a period "
+            "decided by shooting (NaN otherwise)",
+            "units": "1",
+        },
+        "multipliers_imag": {
+            "long_name": "imaginary part of the Floquet multipliers of P^k of a "
+            "period decided by shooting (NaN otherwise)",
+            "units": "1",
+        },
+    }
+
+
 def _in_words(c: Classification, d: int, v: int) -> str:
-    kind = AttractorKind(int(c.kind[d, v, 0]))
-    text = {
-        AttractorKind.STATIONARY: "stationary",
-        AttractorKind.PERIODIC: f"period-{int(c.period[d, v, 0])}",
-        AttractorKind.QUASIPERIODIC: "quasi-periodic",
-        AttractorKind.CHAOTIC: "chaotic",
-        AttractorKind.UNDECIDED: "undecided",
-    }[kind]
-    symmetry = Symmetry(int(c.symmetry[d, v, 0]))
-    if symmetry != Symmetry.UNKNOWN and kind != AttractorKind.UNDECIDED:
-        text = f"{symmetry.name.lower()} {text}"
-    return text
+    return kind_in_words(c.kind[d, v, 0], c.period[d, v, 0], c.symmetry[d, v, 0])
+
+
+def _grid_rounding(values: np.ndarray) -> int:
+    """Decimals that show every grid value as it was meant (56.25, not
+    56.24999999999999 from a linspace): the fewest at which the grid's values stay
+    distinct and within 1e-9 of the grid's spacing."""
+    values = np.asarray(values, dtype=float)
+    spacing = np.min(np.diff(values)) if values.size > 1 else abs(values[0])
+    spacing = spacing if spacing > 0 else 1.0
+    for decimals in range(16):
+        rounded = np.round(values, decimals)
+        if np.all(np.abs(rounded - values) <= 1e-9 * spacing):
+            return decimals
+    return 15
 
 
 def _read_classification(ds) -> Classification | None:
@@ -283,10 +473,19 @@ def _read_classification(ds) -> Classification | None:
         return None
     get = {name: jnp.asarray(ds[name].values) for name in _CLASSIFICATION_FIELDS}
     lam, sigma = get["largest_exponent"], get["exponent_stderr"]
+    shape = get["kind"].shape
+    if "multipliers_real" in ds:  # files from before the refinement lack them
+        mu = ds["multipliers_real"].values + 1j * ds["multipliers_imag"].values
+        refined = ds["refined"].values.astype(bool)
+    else:
+        mu = np.full(shape + (3,), np.nan, complex)
+        refined = np.zeros(shape, bool)
     return Classification(
         **get,
         confidence=lam / sigma,
         num_points=jnp.asarray(ds["num_points"].values),
+        multipliers=jnp.asarray(mu),
+        refined=jnp.asarray(refined),
     )
 
 
@@ -299,6 +498,8 @@ class _Run:
     atol: float
     solver: EventDrivenSolver
     parameter: str
+    max_steps: int
+    max_events: int
 
 
 def _with_value(base: WheelsetParams, parameter: str, values):
@@ -310,8 +511,12 @@ def _with_value(base: WheelsetParams, parameter: str, values):
 
 
 def _section_run(base, parameter, values, x, run: _Run):
+    # The integrator's own result code, not `poincare`'s: there a run that reaches
+    # t_max with fewer points than asked is `max_time_reached`, but in a diagram the
+    # window up to t_max *is* the sample, and a stuck orbit that returns no more is
+    # an answer (stationary), not a failure.
     params = _with_value(base, parameter, values)
-    sec = poincare(
+    batch, lanes = _run_section(
         params,
         x,
         transient=run.transient,
@@ -320,9 +525,21 @@ def _section_run(base, parameter, values, x, run: _Run):
         rtol=run.rtol,
         atol=run.atol,
         solver=run.solver,
-        throw=False,
+        section=None,
+        max_steps=run.max_steps,
+        max_events=run.max_events,
     )
-    return sec.points, sec.num_points, sec.x_final, sec.result._value, sec.t_final
+    shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
+    return tuple(
+        shape(a)
+        for a in (
+            lanes.section_points,
+            lanes.section_count,
+            lanes.x,
+            lanes.result,
+            lanes.t,
+        )
+    )
 
 
 @eqx.filter_jit
@@ -383,6 +600,8 @@ def diagram(
     rtol: float = 1e-7,
     atol: float = 1e-7,
     solver: EventDrivenSolver = EventDrivenSolver(),
+    max_steps: int = 10_000_000,
+    max_events: int = 10_000_000,
     chunk_size: int = 16,
     progress: bool = True,
     checkpoint: str | pathlib.Path | None = None,
@@ -415,6 +634,9 @@ def diagram(
     - `transient`, `samples`, `t_max`: per grid value (default `t_max`:
         `transient + 10 + samples` seconds).
     - `rtol`, `atol`, `solver`: integration (the paper used ode45 at 1e-7).
+    - `max_steps`, `max_events`: limits of each run (as in [`jaxwheel.simulate`][]);
+        a run that hits one is a failed run (its `result` says which), classified
+        `FAILED`, never stationary.
     - `chunk_size`: grid values per compiled call (progress granularity).
     - `checkpoint`: a directory; each finished chunk is saved there and a later call
         with the same arguments resumes from it.
@@ -461,6 +683,9 @@ def diagram(
         raise ValueError(f"transient must be finite and >= 0, got {transient}.")
     if int(chunk_size) != chunk_size or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size}.")
+    for name, limit in (("max_steps", max_steps), ("max_events", max_events)):
+        if int(limit) != limit or limit < 1:
+            raise ValueError(f"{name} must be a positive integer, got {limit}.")
     if t_max is None:
         t_max = transient + 10.0 + float(samples)
     run = _Run(
@@ -471,14 +696,23 @@ def diagram(
         float(atol),
         solver,
         parameter,
+        int(max_steps),
+        int(max_events),
     )
     base = params
     nval, nic = values.size, x0.shape[0]
-    store = _Checkpoint(checkpoint, _config(base, values, x0, directions, run))
-
     sweeps = [d for d in directions if d != "independent"]
     out = {}
     chunks = list(range(0, nval, chunk_size))
+    spans = [np.arange(start, min(start + chunk_size, nval)) for start in chunks]
+    layout = {}
+    if sweeps:  # scan steps of the sweep (grid indices going up)
+        layout["sweep"] = [(span, _NUM_OUTPUTS) for span in spans]
+    if "independent" in directions:  # grid indices
+        layout["independent"] = [(span, _NUM_OUTPUTS) for span in spans]
+    store = _Checkpoint(
+        checkpoint, _config(base, values, x0, directions, run, chunk_size), layout
+    )
     total = len(chunks) * (bool(sweeps) + ("independent" in directions))
     bar = None
     if progress:
@@ -625,16 +859,20 @@ def classify_diagram(
     chunk_size: int = 64,
     progress: bool = True,
     checkpoint: str | pathlib.Path | None = None,
+    refine: bool = True,
 ) -> BifurcationDiagram:
     r"""Classify every run of a bifurcation diagram and store the result with it.
 
     Each run's section points are classified by [`jaxwheel.classify_points`][]
-    (stationary, period-$k$, an invariant closed curve, or undecided; cluster
+    (failed where its `result` is a failure, else stationary, period-$k$, an
+    invariant closed curve, or undecided; cluster
     tolerance $10^4$ times the diagram's `rtol`; stationary below a $y$ amplitude of
     `amplitude_tol`), with the run from the mirror initial state $-x_0$ at the same
     value and direction as mirror points, so symmetric attractors are told from
     mirror pairs (the diagram's `mirror=True` provides them; without a mirror run the
-    symmetry is `UNKNOWN`).
+    symmetry is `UNKNOWN`). With `refine`, an undecided run whose points form $k$
+    separate converging clusters is decided by shooting on $P^k$, as in
+    [`jaxwheel.classify_attractor`][].
 
     With `exponents`, the runs that are neither stationary nor periodic get their
     largest Lyapunov exponent by the QR method ([`jaxwheel.lyapunov_spectrum`][],
@@ -664,6 +902,7 @@ def classify_diagram(
     - `progress`: show a progress bar over the chunks of exponents.
     - `checkpoint`: a directory where each finished chunk of exponents is saved; a
         later call with the same runs and options resumes from it.
+    - `refine`: decide undecided runs whose points cluster by shooting.
 
     **Returns:** the diagram with its `classification` field set.
 
@@ -677,27 +916,39 @@ def classify_diagram(
     ```
     """
     points = np.asarray(diag.points)
+    failed = ~np.asarray(successful_or_stationary(diag))
     index = _mirror_index(np.asarray(diag.x0))
     mirror = points[:, :, np.maximum(index, 0)]
-    mirror = np.where((index >= 0)[None, None, :, None, None], mirror, np.nan)
+    # a failed mirror run says nothing about the symmetry: as if there were none
+    has_mirror = (index >= 0)[None, None, :] & ~failed[:, :, np.maximum(index, 0)]
+    mirror = np.where(has_mirror[..., None, None], mirror, np.nan)
     options = wheelset_thresholds(
         diag.rtol, diag.atol, amplitude_tol, zero_tol, confidence
     )
+    options["failed"] = failed
     first = classify_points(points, mirror_points=mirror, **options)
+    shot = None
+    if refine:
+        grid = np.asarray(diag.values)
+        params_of = lambda i: diag.base.replace(  # noqa: E731
+            **{diag.parameter: float(grid[i[1]])}
+        )
+        first, shot = refine_undecided(first, points, params_of, rtol=diag.rtol)
     if not exponents:
         return dataclasses.replace(diag, classification=first)
     kind = np.asarray(first.kind)
-    wanted = (kind != AttractorKind.STATIONARY) & (kind != AttractorKind.PERIODIC)
-    wanted &= np.asarray(diag.result) == 0
+    wanted = (kind == AttractorKind.QUASIPERIODIC) | (kind == AttractorKind.UNDECIDED)
     lanes = np.argwhere(wanted)  # (n, 3): direction, value, ic
     lam = np.full(kind.shape, np.nan)
     sigma = np.full(kind.shape, np.nan)
     if len(lanes):
         values = np.asarray(diag.values)[lanes[:, 1]]
         states = np.asarray(diag.final_states)[tuple(lanes.T)]
+        starts = list(range(0, len(lanes), chunk_size))
         store = _Checkpoint(
             checkpoint,
             {
+                "chunk_size": int(chunk_size),
                 "parameter": diag.parameter,
                 "values": values.tolist(),
                 "states": states.tolist(),
@@ -709,8 +960,13 @@ def classify_diagram(
                 "solver": repr(solver),
                 "params": _params_config(diag.base),
             },
+            {
+                "lanes": [
+                    (np.arange(start, min(start + chunk_size, len(lanes))), 2)
+                    for start in starts
+                ]
+            },
         )
-        starts = list(range(0, len(lanes), chunk_size))
         bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -757,10 +1013,12 @@ def classify_diagram(
         exponent_stderr=sigma,
         **options,
     )
+    if shot is not None:
+        second = apply_shooting(second, shot)
     return dataclasses.replace(diag, classification=second)
 
 
-def _config(base, values, x0, directions, run: _Run) -> dict:
+def _config(base, values, x0, directions, run: _Run, chunk_size: int) -> dict:
     return {
         "values": np.asarray(values).tolist(),
         "x0": np.asarray(x0).tolist(),
@@ -771,6 +1029,9 @@ def _config(base, values, x0, directions, run: _Run) -> dict:
         "t_max": run.t_max,
         "rtol": run.rtol,
         "atol": run.atol,
+        "max_steps": run.max_steps,
+        "max_events": run.max_events,
+        "chunk_size": int(chunk_size),
         "solver": repr(run.solver),
         "mirror_runs": "restart from the partner's mirror image",
         "params": _params_config(base),
@@ -782,46 +1043,163 @@ def _params_config(base: WheelsetParams) -> dict:
     return {n: np.asarray(getattr(base, n)).tolist() for n in field_names()}
 
 
-class _Checkpoint:
-    """Finished chunks on disk, keyed by the run's full configuration."""
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """The configuration fields that differ, `params.speed` for a parameter."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        name = f"{prefix}{key}"
+        if key not in old:
+            out.append(f"{name} (not in the checkpoint)")
+        elif key not in new:
+            out.append(f"{name} (only in the checkpoint)")
+        elif isinstance(old[key], dict) and isinstance(new[key], dict):
+            out.extend(_differences(old[key], new[key], f"{name}."))
+        elif old[key] != new[key]:
+            out.append(name)
+    return out
 
-    def __init__(self, directory, config):
+
+# Whatever reading a damaged .npz raises: a truncated zip, a short member, a bad
+# header, a missing member.
+_UNREADABLE = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error)
+
+
+class _Checkpoint:
+    """Finished chunks on disk, tied to the run's full configuration.
+
+    `config.json` holds the configuration; each chunk file holds its arrays with the
+    configuration's hash and the indices it covers (grid values, or scan steps of a
+    sweep), so a chunk is only ever used by the run and the slot it was written for.
+    `layout[kind]` lists, per chunk, its indices and how many arrays it holds. Every
+    chunk already on disk is checked when the store opens, before any work: one from
+    another run, or in another chunk's place, is refused; a damaged one is named in
+    a warning and recomputed.
+    """
+
+    def __init__(self, directory, config, layout):
         self.directory = None if directory is None else pathlib.Path(directory)
+        self.layout = layout
+        self.chunks = {}
         if self.directory is None:
             return
         self.directory.mkdir(parents=True, exist_ok=True)
         meta = self.directory / "config.json"
         text = json.dumps(config, sort_keys=True)
+        self.hash = hashlib.sha256(text.encode()).hexdigest()
         if meta.exists():
-            if meta.read_text() != text:
-                raise ValueError(
-                    f"checkpoint {self.directory} belongs to a different diagram "
-                    "(other grid, initial states, tolerances or parameters); use "
-                    "another directory."
-                )
+            self._check_config(meta, config, text)
         else:
-            meta.write_text(text)
+            _write_atomic(meta, text)
+        for kind, chunks in layout.items():
+            for index, (indices, count) in enumerate(chunks):
+                arrays = self._verify(kind, index, indices, count)
+                if arrays is not None:
+                    self.chunks[kind, index] = arrays
+            for path in sorted(self.directory.glob(f"{kind}_[0-9]*[0-9].npz")):
+                if int(path.stem.rsplit("_", 1)[1]) >= len(chunks):
+                    self._verify_stray(path)
+
+    def _check_config(self, meta, config, text):
+        stored = meta.read_text()
+        if stored == text:
+            return
+        try:
+            old = json.loads(stored)
+        except ValueError as e:
+            raise ValueError(
+                f"checkpoint {self.directory}: {meta.name} is not readable ({e}); "
+                "delete the directory or use another one."
+            ) from None
+        fields = ", ".join(_differences(old, config)) if isinstance(old, dict) else ""
+        raise ValueError(
+            f"checkpoint {self.directory} belongs to a different diagram: "
+            f"{fields or 'its configuration'} differ(s) from this call; use another "
+            "directory (or the same arguments)."
+        )
+
+    def _read(self, path):
+        """The chunk's arrays and its record, or the reason it cannot be read."""
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                record = {k: f[k] for k in ("config_hash", "indices", "num_arrays")}
+                arrays = [f[f"a{i}"] for i in range(int(record["num_arrays"]))]
+        except _UNREADABLE as e:
+            return None, None, f"{type(e).__name__}: {e}"
+        return arrays, record, None
+
+    def _verify(self, kind, index, indices, count):
+        path = self._path(kind, index)
+        if not path.exists():
+            return None
+        arrays, record, reason = self._read(path)
+        if reason is None:
+            if str(record["config_hash"]) != self.hash:
+                raise ValueError(
+                    f"checkpoint chunk {path} was written by another run (its "
+                    "configuration hash differs from config.json's); remove it or "
+                    "use another directory."
+                )
+            held = np.asarray(record["indices"])
+            if held.shape != indices.shape or np.any(held != indices):
+                raise ValueError(
+                    f"checkpoint chunk {path} holds indices {_span(held)}, not the "
+                    f"{_span(indices)} of chunk {index} (moved or renamed?); remove "
+                    "it or use another directory."
+                )
+            if len(arrays) != count or any(len(a) != len(indices) for a in arrays):
+                reason = "its arrays do not have the chunk's length"
+        if reason is not None:
+            warn_user(f"checkpoint chunk {path} is damaged ({reason}); recomputing it.")
+            return None
+        return arrays
+
+    def _verify_stray(self, path):
+        _, record, reason = self._read(path)
+        if reason is None and str(record["config_hash"]) != self.hash:
+            raise ValueError(
+                f"checkpoint chunk {path} was written by another run (its "
+                "configuration hash differs from config.json's); remove it or use "
+                "another directory."
+            )
 
     def _path(self, kind, index):
         return self.directory / f"{kind}_{index:05d}.npz"
 
     def load(self, kind, index):
-        if self.directory is None or not self._path(kind, index).exists():
-            return None
-        with np.load(self._path(kind, index)) as f:
-            return [f[f"a{i}"] for i in range(len(f.files))]
+        return self.chunks.get((kind, index))
 
     def save(self, kind, index, arrays):
         if self.directory is not None:
             path = self._path(kind, index)
             tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, **{f"a{i}": a for i, a in enumerate(arrays)})
+            np.savez(
+                tmp,
+                **{f"a{i}": a for i, a in enumerate(arrays)},
+                config_hash=np.str_(self.hash),
+                indices=self.layout[kind][index][0],
+                num_arrays=len(arrays),
+            )
             tmp.replace(path)  # atomic: an interrupted write leaves no chunk
         return arrays
 
 
+def _span(indices) -> str:
+    indices = np.asarray(indices)
+    if indices.size == 0:
+        return "[]"
+    return f"{int(indices[0])}..{int(indices[-1])}"
+
+
+def _write_atomic(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def successful_or_stationary(diag: BifurcationDiagram) -> Array:
     """Mask of runs that finished normally (all samples, or stationary before
-    `t_max`), as opposed to failures (step or event limits, non-finite states)."""
+    `t_max`), as opposed to failures (step or event limits, non-finite states).
+    `max_time_reached` counts as normal: diagrams written before the diagram kept
+    the integrator's own code marked every stuck run so."""
     code = np.asarray(diag.result)
     return (code == 0) | (code == RESULTS.max_time_reached._value)
