@@ -33,6 +33,7 @@ has both.
 
 import dataclasses
 import enum
+import warnings
 
 import equinox as eqx
 import jax
@@ -572,9 +573,9 @@ def _clustered_periods(z: np.ndarray, max_period: int, tol: float) -> list:
         centres = np.array([g[-1] for g in groups])
         spread = max(np.max(np.abs(g[len(g) // 2 :] - g[-1])) for g in groups)
         steps = [np.max(np.abs(np.diff(g, axis=0)), axis=1) for g in groups]
-        converging = all(st[-1] <= st[0] for st in steps)
-        if k == 1:
-            separation = 1.0
+        converging = all(st[-1] <= 0.5 * st[0] for st in steps)
+        if k == 1:  # one cluster: within 1 % of the points' scale
+            separation = _CLUSTER_SEPARATION * 0.01
         else:
             d = np.max(np.abs(centres[:, None] - centres[None]), axis=-1)
             separation = np.min(d[~np.eye(k, dtype=bool)])
@@ -592,7 +593,7 @@ def _shoot_clusters(points, lanes, params_of, max_period, tol):
 
     **Returns:** `(decided, period, multipliers)` over the batch of `points`.
     """
-    from ._periodic import periodic_orbit, ShootingResult
+    from ._periodic import periodic_orbit, Shooting, ShootingResult
 
     batch = points.shape[:-2]
     decided = np.zeros(batch, bool)
@@ -607,14 +608,20 @@ def _shoot_clusters(points, lanes, params_of, max_period, tol):
         scale = np.max(np.abs(p), axis=0)
         scale = np.where(scale > 0, scale, 1.0)
         for k, separation in _clustered_periods(p, max_period, tol)[:_MAX_SHOTS]:
-            orbit = periodic_orbit(params_of(lane), p[-k], k=k, throw=False)
-            if orbit.result != ShootingResult.successful:
+            with warnings.catch_warnings():
+                # an orbit whose multipliers are not trustworthy decides nothing,
+                # and the run is not the user's call: no warning, no decision
+                warnings.simplefilter("ignore")
+                orbit = periodic_orbit(params_of(lane), p[-k], k=k, throw=False)
+            if orbit.result != ShootingResult.successful or not (
+                float(orbit.trivial_error) <= Shooting().trivial_tolerance
+            ):
                 continue
             o = np.asarray(orbit.points) / scale
             own = np.max(np.abs(o[:, None] - o[None]), axis=-1)
             own = np.where(np.eye(k, dtype=bool), np.inf, own)
             near = np.max(np.abs(p[-k:, None] / scale - o[None]), axis=-1)
-            reach = 0.5 * separation if k > 1 else 0.1
+            reach = 0.5 * separation
             if np.min(own) <= tol or np.max(np.min(near, axis=1)) > reach:
                 continue  # a lower period, or another orbit than the run's
             if bool(orbit.stable):

@@ -136,6 +136,8 @@ def _run_cycles(args) -> int:
         "stop": branch.stop._enumeration[branch.stop],
     }
     if args.plot:
+        from .plot import plot_cycle_branch
+
         plot_cycle_branch(branch).savefig(args.plot)
     if args.json:
         print(json.dumps(payload))
@@ -164,48 +166,6 @@ def _run_cycles(args) -> int:
     if args.plot:
         print(f"plot written to {args.plot}")
     return 0
-
-
-def plot_cycle_branch(branch, ax=None):
-    """Section amplitude $y$ of a [`jaxwheel.CycleBranch`][] against the parameter:
-    stable solid, unstable dashed, special points labelled (hollow where not
-    trustworthy). Returns the figure."""
-    import matplotlib.pyplot as plt
-
-    from ._periodic import bifurcation_name
-
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(6, 4))
-    else:
-        fig = ax.figure
-    # the located special points are inserted into the branch, so that the line
-    # turns at a fold instead of cutting its corner
-    v = list(np.asarray(branch.parameter))
-    y = list(np.asarray(branch.points[:, 0, 0]))
-    stable = list(np.asarray(branch.stable))
-    for s in sorted(branch.special, key=lambda s: s.index, reverse=True):
-        i = s.index + 1
-        v.insert(i, float(s.parameter))
-        y.insert(i, float(s.orbit.points[0, 0]))
-        stable.insert(i, bool(s.orbit.stable) and stable[i - 1])
-    for i in range(len(v) - 1):
-        style = "-" if stable[i] and stable[i + 1] else "--"
-        ax.plot(v[i : i + 2], y[i : i + 2], style, color="C0")
-    for s in branch.special:
-        vs, ys = float(s.parameter), float(s.orbit.points[0, 0])
-        face = "C3" if s.trustworthy else "none"
-        ax.plot(vs, ys, "o", color="C3", markerfacecolor=face)
-        ax.annotate(
-            bifurcation_name(s.kind),
-            (vs, ys),
-            textcoords="offset points",
-            xytext=(4, 4),
-            fontsize=8,
-        )
-    ax.set_xlabel("V [m/s]")
-    ax.set_ylabel("y at the section [m]")
-    ax.set_title("cycles (solid: stable, dashed: unstable)")
-    return fig
 
 
 def _common(parser: argparse.ArgumentParser) -> None:

@@ -152,19 +152,24 @@ def plot_diagram(
     diag,
     *,
     component: int = 0,
-    colors=("tab:blue", "tab:red", "tab:green"),
-    markersize: float = 1.5,
+    colors=("tab:blue", "tab:purple", "tab:brown"),
+    markersize: float = 3.0,
     kinds: bool = True,
     fig: Figure | None = None,
 ) -> Figure:
     r"""A [`jaxwheel.BifurcationDiagram`][] as in the paper's Fig. 2: the section
-    points' `component` (default $x_1 = y$) against the swept parameter, one colour
-    per sweep direction (up, down, independent).
+    points' `component` (default $x_1 = y$) against the swept parameter, one panel
+    and one colour per sweep direction (up, down, independent), so that no sweep
+    hides another where they coincide.
 
-    With `kinds` and a classified diagram, a strip under the axes shows the attractor
-    type of each run (first initial state), one row per direction: stationary,
-    period-1, period-$k > 1$, quasi-periodic, chaotic, undecided; asymmetric
-    attractors (one of a mirror pair) hatched.
+    Runs classified stationary are drawn as the stationary state they reached, a
+    line at its value (the stuck set has $y = \dot y = \dot\psi = 0$; for $\psi$ the
+    run's final yaw angle), not as their decaying section points; failed runs (a
+    step or event limit) are left out of the panels. With `kinds` and a classified
+    diagram, a strip under the panels shows the attractor type of each run (first
+    initial state), one row per direction: stationary, period-1, period-$k > 1$,
+    quasi-periodic, chaotic, undecided, failed; asymmetric attractors (one of a
+    mirror pair) hatched.
 
     **Arguments:**
 
@@ -173,7 +178,8 @@ def plot_diagram(
     - `component`: the index of the section state's component on the vertical axis
         (0: $y$, 2: $\psi$, 3: $\dot\psi$; 1 is $\dot y = 0$ on the section).
     - `colors`: one matplotlib colour per direction, in the order of
-        `diag.directions` (cycled if there are fewer).
+        `diag.directions` (cycled if there are fewer); none of them is a colour of
+        the strip.
     - `markersize`: of the points.
     - `kinds`: draw the strip of attractor types (when the diagram is classified).
     - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
@@ -190,20 +196,34 @@ def plot_diagram(
                  kinds=False).savefig("diagram_psi.png")
     ```
     """
+    from ._classify import AttractorKind
+
+    ndir = len(diag.directions)
     if fig is None:
-        fig = Figure(figsize=(8.0, 4.5), layout="constrained")
+        fig = Figure(figsize=(8.0, 2.0 + 2.4 * ndir), layout="constrained")
     strip = kinds and getattr(diag, "classification", None) is not None
-    if strip:
-        ax, ax_kind = fig.subplots(
-            2, 1, sharex=True, height_ratios=(12, len(diag.directions))
-        )
-    else:
-        ax = fig.subplots()
+    heights = [12] * ndir + ([max(2, ndir)] if strip else [])
+    axes = fig.subplots(
+        len(heights), 1, sharex=True, height_ratios=heights, squeeze=False
+    )[:, 0]
+    panels = axes[:ndir]
     values = np.asarray(diag.values)
     points = np.asarray(diag.points)[..., component]  # (ndir, nval, nic, nsample)
-    names = {"up": "sweep up", "down": "sweep down", "independent": "independent"}
+    ok = np.asarray(_finished(diag))  # (ndir, nval, nic)
+    stationary = np.zeros(ok.shape, bool)
+    if getattr(diag, "classification", None) is not None:
+        stationary = np.asarray(diag.classification.kind) == AttractorKind.STATIONARY
+    else:
+        stationary = np.asarray(diag.num_points) < points.shape[-1]
+    stationary &= ok
+    # the stuck set: y = ydot = psidot = 0, psi wherever the run stuck
+    final = np.asarray(diag.final_states)[..., component]
+    rest = final if component == 2 else np.zeros_like(final)
     for k, direction in enumerate(diag.directions):
-        pts = points[k]
+        ax = panels[k]
+        color = colors[k % len(colors)]
+        name = _DIRECTION_NAMES[direction]
+        pts = np.where((ok & ~stationary)[k][..., None], points[k], np.nan)
         xs = np.broadcast_to(values[:, None, None], pts.shape)
         keep = np.isfinite(pts)
         ax.plot(
@@ -212,37 +232,115 @@ def plot_diagram(
             linestyle="none",
             marker=".",
             markersize=markersize,
-            color=colors[k % len(colors)],
-            alpha=0.7,
-            label=names[direction],
+            markeredgewidth=0,
+            color=color,
+            alpha=0.6,
+            label=f"{name}: section points",
         )
-    unit = " [m/s]" if diag.parameter == "speed" else ""
-    ax.set_ylabel(_SECTION_LABELS[component])
-    ax.set_title(r"Poincare section $\{\dot y = 0,\ y \geq 0\}$")
-    ax.legend(markerscale=6, loc="upper left")
-    ax.grid(alpha=0.3)
+        # one line per initial state through its consecutive stationary runs
+        for i in range(points.shape[2]):
+            line = np.where(stationary[k, :, i], rest[k, :, i], np.nan)
+            if np.any(np.isfinite(line)):
+                ax.plot(
+                    values,
+                    line,
+                    "-",
+                    marker="_" if np.sum(np.isfinite(line)) < 2 else None,
+                    color=color,
+                    lw=2.0,
+                    label=f"{name}: stationary" if i == 0 else None,
+                )
+        ax.set_ylabel(_SECTION_LABELS[component])
+        ax.legend(markerscale=3, loc="upper left", fontsize="small")
+        ax.grid(alpha=0.3)
+    for ax in panels[1:]:
+        ax.sharey(panels[0])
+    unit = _PARAMETER_UNITS.get(diag.parameter, "")
+    panels[0].set_title(_diagram_title(diag, unit), fontsize="medium")
     if strip:
-        _kind_strip(ax_kind, diag, names)
-        ax_kind.set_xlabel(f"{diag.parameter}{unit}")
-    else:
-        ax.set_xlabel(f"{diag.parameter}{unit}")
+        _kind_strip(axes[-1], diag)
+    axes[-1].set_xlabel(f"{diag.parameter}{f' [{unit}]' if unit else ''}")
     return fig
 
 
-_KIND_COLORS = {
-    "stationary": "0.75",
-    "period-1": "tab:green",
-    "period-k": "tab:orange",
-    "quasi-periodic": "tab:blue",
-    "chaotic": "tab:red",
-    "undecided": "white",
+_DIRECTION_NAMES = {
+    "up": "sweep up",
+    "down": "sweep down",
+    "independent": "independent",
+}
+_PARAMETER_UNITS = {
+    "speed": "m/s",
+    "static_friction": "N",
+    "kinetic_friction": "N",
+    "spring_stiffness": "N/m",
+    "adhesion_force": "N",
+    "creep_constant": "N",
+    "mass": "kg",
+    "yaw_inertia": "kg m$^2$",
+    "half_gauge": "m",
+    "rolling_radius": "m",
+    "friction_velocity_scale": "s/m",
 }
 
 
-def _kind_strip(ax: Axes, diag, names) -> None:
+def _finished(diag):
+    """Runs that ended without failure (`max_time_reached` too, as older files
+    marked a stuck run)."""
+    from ._diagram import successful_or_stationary
+
+    return successful_or_stationary(diag)
+
+
+def _diagram_title(diag, unit: str) -> str:
+    values = np.asarray(diag.values)
+    how = {
+        "up": "up",
+        "down": "down",
+        "independent": "independently",
+    }
+    swept = " and ".join(how[d] for d in diag.directions)
+    continued = [d for d in diag.directions if d != "independent"]
+    start = (
+        "each value from the previous one's final state"
+        if continued
+        else "every value from the initial states"
+    )
+    nsample = np.shape(diag.points)[-2]
+    return (
+        f"{diag.parameter} swept {swept}: {values.size} values "
+        f"{values[0]:g}-{values[-1]:g} {unit}, {start}\n"
+        f"{diag.transient:g} s transient, then up to {nsample} points of the section "
+        r"$\{\dot y = 0,\ y \geq 0\}$"
+    )
+
+
+# The strip's colours, one per category of `_strip_category` (none is a colour of a
+# sweep direction in `plot_diagram`).
+KIND_COLORS = {
+    "stationary": "0.75",
+    "period-1": "tab:green",
+    "period-k": "tab:orange",
+    "quasi-periodic": "tab:cyan",
+    "chaotic": "tab:red",
+    "undecided": "white",
+    "failed": "black",
+}
+
+
+def _strip_category(kind: int, period: int) -> str:
+    """The strip's category of a run: its words, period-k lumped for k > 1."""
+    from ._classify import AttractorKind, KIND_WORDS
+
+    kind = AttractorKind(int(kind))
+    if kind == AttractorKind.PERIODIC:
+        return "period-1" if int(period) == 1 else "period-k"
+    return KIND_WORDS[kind]
+
+
+def _kind_strip(ax: Axes, diag) -> None:
     from matplotlib.patches import Patch
 
-    from ._classify import AttractorKind, Symmetry
+    from ._classify import Symmetry
 
     c = diag.classification
     kind = np.asarray(c.kind)[:, :, 0]
@@ -257,37 +355,26 @@ def _kind_strip(ax: Axes, diag, names) -> None:
             [values[-1] + (values[-1] - mid[-1]) if len(mid) else values[-1] + 0.5],
         ]
     )
-    label = {
-        AttractorKind.STATIONARY: "stationary",
-        AttractorKind.QUASIPERIODIC: "quasi-periodic",
-        AttractorKind.CHAOTIC: "chaotic",
-        AttractorKind.UNDECIDED: "undecided",
-    }
     for d in range(kind.shape[0]):
         for v in range(kind.shape[1]):
-            k = AttractorKind(int(kind[d, v]))
-            if k == AttractorKind.PERIODIC:
-                name = "period-1" if period[d, v] == 1 else "period-k"
-            else:
-                name = label[k]
+            name = _strip_category(kind[d, v], period[d, v])
             ax.axvspan(
                 edges[v],
                 edges[v + 1],
                 ymin=1 - (d + 1) / kind.shape[0],
                 ymax=1 - d / kind.shape[0],
-                facecolor=_KIND_COLORS[name],
+                facecolor=KIND_COLORS[name],
                 edgecolor="none",
                 hatch="////" if asym[d, v] else None,
             )
     ax.set_yticks(
         (kind.shape[0] - 0.5 - np.arange(kind.shape[0])) / kind.shape[0],
-        [names[d] for d in diag.directions],
+        [_DIRECTION_NAMES[d] for d in diag.directions],
         fontsize="small",
     )
     ax.set_ylim(0, 1)
     handles = [
-        Patch(facecolor=col, edgecolor="0.5", label=n)
-        for n, col in _KIND_COLORS.items()
+        Patch(facecolor=col, edgecolor="0.5", label=n) for n, col in KIND_COLORS.items()
     ]
     handles.append(
         Patch(facecolor="white", edgecolor="0.5", hatch="////", label="asymmetric")
@@ -296,7 +383,7 @@ def _kind_strip(ax: Axes, diag, names) -> None:
         handles=handles,
         loc="upper center",
         bbox_to_anchor=(0.5, -0.9),
-        ncol=len(handles),
+        ncol=4,
         fontsize="x-small",
         frameon=False,
     )
@@ -387,7 +474,127 @@ def plot_phase_portrait(trajectory, *, fig: Figure | None = None, **kwargs) -> F
     return fig
 
 
-from ._cli_periodic import plot_cycle_branch as plot_cycle_branch  # noqa: E402
+# readable names of the cycle bifurcations (`bifurcation_name` gives identifiers)
+_CYCLE_LABELS = {
+    "fold": "fold",
+    "period_doubling": "period-doubling",
+    "neimark_sacker": "Neimark-Sacker",
+    "symmetry_breaking": "symmetry-breaking",
+    "crossing_sliding": "crossing-sliding",
+}
+
+
+def _smooth(v, y, per_segment: int = 12):
+    """A centripetal Catmull-Rom curve through the points $(v_i, y_i)$ (no loops or
+    cusps between close points), each segment at `per_segment` samples; the
+    distances are measured in units of each coordinate's range."""
+    v, y = np.asarray(v, float), np.asarray(y, float)
+    if v.size < 3:
+        return v, y
+    span = np.array([np.ptp(v) or 1.0, np.ptp(y) or 1.0])
+    p = np.stack([v, y], axis=1) / span
+    # a special point may coincide with a branch point: one of them is enough
+    p = p[np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])]
+    if len(p) < 3:
+        return p[:, 0] * span[0], p[:, 1] * span[1]
+    p = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
+    out = [p[1:2]]
+    for i in range(1, len(p) - 2):
+        p0, p1, p2, p3 = p[i - 1], p[i], p[i + 1], p[i + 2]
+        t0 = 0.0
+        t1 = t0 + max(np.linalg.norm(p1 - p0), 1e-12) ** 0.5
+        t2 = t1 + max(np.linalg.norm(p2 - p1), 1e-12) ** 0.5
+        t3 = t2 + max(np.linalg.norm(p3 - p2), 1e-12) ** 0.5
+        t = np.linspace(t1, t2, per_segment + 1)[1:, None]
+        a1 = (t1 - t) / (t1 - t0) * p0 + (t - t0) / (t1 - t0) * p1
+        a2 = (t2 - t) / (t2 - t1) * p1 + (t - t1) / (t2 - t1) * p2
+        a3 = (t3 - t) / (t3 - t2) * p2 + (t - t2) / (t3 - t2) * p3
+        b1 = (t2 - t) / (t2 - t0) * a1 + (t - t0) / (t2 - t0) * a2
+        b2 = (t3 - t) / (t3 - t1) * a2 + (t - t1) / (t3 - t1) * a3
+        out.append((t2 - t) / (t2 - t1) * b1 + (t - t1) / (t2 - t1) * b2)
+    curve = np.concatenate(out) * span
+    return curve[:, 0], curve[:, 1]
+
+
+def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
+    r"""Section amplitude $y$ of a [`jaxwheel.CycleBranch`][] against the parameter:
+    a smooth curve through the branch points (and its located special points),
+    stable parts solid, unstable parts dashed in another colour, special points
+    marked and labelled in words ("crossing-sliding", "period-doubling", ...;
+    hollow where their multipliers are not trustworthy), on a grid.
+
+    **Arguments:**
+
+    - `branch`: a [`jaxwheel.CycleBranch`][] (from [`jaxwheel.continue_cycles`][]).
+    - `ax`: the `matplotlib.axes.Axes` to draw into (default: those of a new
+        `Figure`).
+
+    **Returns:** the figure (save it with `fig.savefig(path)`).
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_cycle_branch
+    orbit = jw.periodic_orbit(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                              transient=20.0)
+    branch = jw.continue_cycles(orbit, parameter_bounds=(44.0, 50.0), direction=-1)
+    plot_cycle_branch(branch).savefig("cycles.png")
+    ```
+    """
+    from ._periodic import bifurcation_name
+
+    if ax is None:
+        ax = Figure(figsize=(6.4, 4.4), layout="constrained").subplots()
+    fig = ax.figure
+    # the located special points are inserted into the branch, so that the line
+    # turns at a fold instead of cutting its corner
+    v = list(np.asarray(branch.parameter, float))
+    y = list(np.asarray(branch.points[:, 0, 0], float))
+    stable = list(np.asarray(branch.stable, bool))
+    for s in sorted(branch.special, key=lambda s: s.index, reverse=True):
+        i = s.index + 1
+        v.insert(i, float(s.parameter))
+        y.insert(i, float(s.orbit.points[0, 0]))
+        stable.insert(i, bool(s.orbit.stable) and stable[i - 1])
+    stable = np.asarray(stable)
+    # one smooth piece per run of equal stability, each sharing its end points with
+    # the next so that the curve is unbroken at a change of stability
+    changes = np.flatnonzero(stable[1:] != stable[:-1]) + 1
+    bounds = np.concatenate([[0], changes, [len(v)]])
+    drawn = set()
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        lo, hi = max(a - 1, 0), b
+        vs, ys = _smooth(v[lo:hi], y[lo:hi])
+        label = "stable" if stable[a] else "unstable"
+        ax.plot(
+            vs,
+            ys,
+            "-" if stable[a] else "--",
+            color="C0" if stable[a] else "C1",
+            lw=1.8,
+            label=None if label in drawn else label,
+        )
+        drawn.add(label)
+    for s in branch.special:
+        vs, ys = float(s.parameter), float(s.orbit.points[0, 0])
+        face = "C3" if s.trustworthy else "none"
+        ax.plot(vs, ys, "o", color="C3", markerfacecolor=face, zorder=3)
+        ax.annotate(
+            _CYCLE_LABELS[bifurcation_name(s.kind)],
+            (vs, ys),
+            textcoords="offset points",
+            xytext=(6, 6),
+            fontsize=9,
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7", alpha=0.85),
+        )
+    ax.set_xlabel("speed $V$ [m/s]")
+    ax.set_ylabel("$y$ at the section [m]")
+    ax.set_title("branch of cycles: stable solid, unstable dashed")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return fig
+
+
 from ._plot_lyapunov import plot_lyapunov as plot_lyapunov  # noqa: E402
 from ._plot_tuning import (  # noqa: E402
     plot_sensitivity as plot_sensitivity,

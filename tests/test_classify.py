@@ -10,6 +10,7 @@ the stuck stationary state at 40 m/s.
 import argparse
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -221,3 +222,92 @@ def test_cli_classify_json(capsys):
     assert out["attractor"] == "periodic" and out["period"] == 1
     assert out["symmetry"] == "symmetric"
     assert out["largest_exponent"] is None
+
+
+@pytest.mark.slow
+def test_unconverged_period_four_decided_by_shooting():
+    # issue 14 item 8: at 60.205 m/s, in the period-doubling cascade (period-4
+    # between about 60.11 and 60.78 m/s), the runs at the diagram's defaults (20 s
+    # transient, 40 points) have not converged: their points are not periodic
+    # within the cluster tolerance but already form 4 separate clusters. Shooting on
+    # P^4 from the latest point decides them; a brute-force run with a 1000 s
+    # transient is the independent check.
+    from jaxwheel._classify import (
+        _clustered_periods,
+        refine_undecided,
+        wheelset_thresholds,
+    )
+
+    v = 60.205
+    sec = jw.poincare(
+        P.replace(speed=v),
+        [[0.01, 0, 0, 0], [-0.01, 0, 0, 0]],
+        transient=20.0,
+        n_points=40,
+        t_max=70.0,
+        throw=False,
+    )
+    options = wheelset_thresholds(1e-7, 1e-7, 1e-6, 0.01, 3.0)
+    plain = classify_points(sec.points, mirror_points=sec.points[::-1], **options)
+    np.testing.assert_array_equal(plain.kind, AttractorKind.UNDECIDED)  # as before
+    z = np.asarray(sec.points[0])[:, [0, 2, 3]]
+    assert [k for k, _ in _clustered_periods(z, 20, 1e-3)][:1] == [4]
+    c, _ = refine_undecided(plain, sec.points, lambda i: P.replace(speed=v), rtol=1e-7)
+    np.testing.assert_array_equal(c.kind, AttractorKind.PERIODIC)
+    np.testing.assert_array_equal(c.period, 4)
+    np.testing.assert_array_equal(c.refined, True)
+    mu = np.abs(np.asarray(c.multipliers))
+    assert np.all(mu[:, 0] < 1) and np.all(mu[:, 0] > 0.5)  # stable, slowly (0.599)
+    assert (
+        "period-4 (by shooting on P^4"
+        in jax.tree_util.tree_map(lambda a: a[0], c).describe()
+    )
+    # brute force: after 1000 s the run sits on a period-4 orbit, the shot one
+    long = jw.poincare(
+        P.replace(speed=v),
+        [0.01, 0, 0, 0],
+        transient=1000.0,
+        n_points=40,
+        t_max=1100.0,
+    )
+    brute = classify_points(long.points, **options)
+    assert int(brute.kind) == AttractorKind.PERIODIC and int(brute.period) == 4
+    orbit = jw.periodic_orbit(P.replace(speed=v), z[-4], k=4)
+    last = np.asarray(long.points)[-4:][:, [0, 2, 3]]
+    # each brute-force point is a point of the shot orbit, to the scatter of
+    # section points at rtol 1e-7 (1e-5 in y, 1e-4 in psi and psidot: MODEL.md)
+    near = np.abs(last[:, None] - np.asarray(orbit.points)[None])
+    assert np.all(np.min(np.max(near / [1e-5, 1e-4, 1e-3], axis=-1), axis=1) < 1)
+    # the diagram's classification does the same
+    diag = jw.BifurcationDiagram(
+        values=np.array([v]),
+        points=np.asarray(sec.points)[None, None],
+        num_points=np.asarray(sec.num_points)[None, None],
+        final_states=np.asarray(sec.x_final)[None, None],
+        result=np.zeros((1, 1, 2), int),
+        final_times=np.asarray(sec.t_final)[None, None],
+        x0=np.array([[0.01, 0, 0, 0], [-0.01, 0, 0, 0]]),
+        base=P.replace(speed=v),
+        directions=("independent",),
+        parameter="speed",
+        transient=20.0,
+        rtol=1e-7,
+        atol=1e-7,
+    )
+    off = jw.classify_diagram(diag, progress=False, refine=False)
+    assert off.segments() == [(v, v, "undecided")]
+    on = jw.classify_diagram(diag, progress=False)
+    assert on.segments() == [(v, v, "asymmetric period-4")]
+    np.testing.assert_array_equal(on.classification.refined, True)
+
+
+def test_failed_run_is_failed_whatever_its_points():
+    # a run stopped at a limit has no or few points: never stationary
+    points = np.full((2, 10, 4), np.nan)
+    points[1, :3] = [0.02, 0.0, 0.003, -0.46]
+    c = classify_points(points, failed=np.array([True, True]))
+    np.testing.assert_array_equal(c.kind, AttractorKind.FAILED)
+    np.testing.assert_array_equal(c.symmetry, Symmetry.UNKNOWN)
+    alone = jax.tree_util.tree_map(lambda a: a[0], c)
+    assert alone.describe() == "failed (the run stopped at a limit or diverged)"
+    assert int(classify_points(points[0]).kind) == AttractorKind.STATIONARY

@@ -1,10 +1,12 @@
 """Brute-force bifurcation diagrams: values, persistence, resume, sharding, CLI."""
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -292,3 +294,219 @@ def test_cli_section_json(capsys):
     np.testing.assert_allclose(
         out["points"][0], [0.0223797, 0, 0.00264452, -0.461615], atol=1e-5
     )  # rtol 1e-7 of the CLI default
+
+
+# --- failed runs, result codes ------------------------------------------------------
+
+
+def test_stuck_run_reaching_its_end_is_successful(small_diagram):
+    # At 40 m/s every run sticks and returns fewer than 4 points before t_max: that
+    # is the answer (stationary), not a failure. The integrator's code is kept.
+    n = np.asarray(small_diagram.num_points)[:, 0]
+    assert np.all(n < SMALL["samples"])  # fewer points than asked...
+    np.testing.assert_array_equal(small_diagram.result, 0)  # ...and successful
+    ds = small_diagram.to_xarray()
+    meanings = ds["result"].attrs["flag_meanings"].split()
+    assert meanings[0] == "successful" and "max_steps_reached" in meanings
+    np.testing.assert_array_equal(ds["result"].attrs["flag_values"], range(6))
+
+
+def test_failed_runs_are_failed_in_data_text_and_figure():
+    # issue 20 item 3: at 5 and 10 mm/s the creep forces are so stiff that the runs
+    # stop at the step limit (10^7 by default; a small one here, same outcome). A
+    # failed run is "failed", never "stationary" (it found no point either).
+    d = jw.diagram(
+        P,
+        [0.005, 0.01],
+        transient=100.0,
+        samples=5,
+        directions=("independent",),
+        max_steps=2000,
+        progress=False,
+    )
+    code = jw.RESULTS.max_steps_reached._value
+    np.testing.assert_array_equal(d.result, code)
+    np.testing.assert_array_equal(d.classification.kind, jw.AttractorKind.FAILED)
+    np.testing.assert_array_equal(d.classification.symmetry, jw.Symmetry.UNKNOWN)
+    assert d.segments(0) == [(0.005, 0.01, "failed")]
+    one = jax.tree_util.tree_map(lambda a: a[0, 0, 0], d.classification)
+    assert one.describe().startswith("failed")
+    from matplotlib.colors import to_rgba
+
+    from jaxwheel.plot import KIND_COLORS, plot_diagram
+
+    fig = plot_diagram(d)
+    strip = fig.axes[1]
+    faces = {tuple(p.get_facecolor()) for p in strip.patches}
+    assert faces == {to_rgba(KIND_COLORS["failed"])}
+    assert to_rgba(KIND_COLORS["stationary"]) not in faces
+
+
+# --- checkpoints ----------------------------------------------------------------------
+
+
+def _full_checkpoint(tmp_path):
+    jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=tmp_path, **SMALL)
+    return tmp_path
+
+
+def _no_work(monkeypatch):
+    def refuse(*args, **kw):
+        raise AssertionError("work started")
+
+    monkeypatch.setattr(diagram_module, "_sweep_chunk", refuse)
+
+
+def test_checkpoint_swapped_chunks_refused_before_work(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path)
+    a, b = path / "sweep_00000.npz", path / "sweep_00001.npz"
+    tmp = path / "swap"
+    a.rename(tmp), b.rename(a), tmp.rename(b)
+    _no_work(monkeypatch)
+    with pytest.raises(ValueError, match=r"sweep_00000\.npz holds indices 1\.\.1"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+
+
+def test_checkpoint_truncated_chunk_named_and_recomputed(
+    small_diagram, tmp_path, monkeypatch
+):
+    path = _full_checkpoint(tmp_path)
+    chunk = path / "sweep_00001.npz"
+    chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
+    calls = []
+    original = diagram_module._sweep_chunk
+    monkeypatch.setattr(
+        diagram_module, "_sweep_chunk", lambda *a: calls.append(1) or original(*a)
+    )
+    with pytest.warns(UserWarning, match=r"sweep_00001\.npz is damaged \(BadZipFile"):
+        d = jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+    assert len(calls) == 1  # only the damaged chunk
+    np.testing.assert_array_equal(
+        np.asarray(d.points), np.asarray(small_diagram.points)
+    )
+    # and it was written back whole: a third run computes nothing
+    _no_work(monkeypatch)
+    jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+
+
+def test_checkpoint_other_configuration_refused_naming_fields(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path)
+    _no_work(monkeypatch)
+    # chunk_size is part of the configuration: the same grid in other chunks would
+    # be read with the old chunks' shapes
+    with pytest.raises(ValueError, match=r"different diagram: chunk_size differ"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=2, checkpoint=path, **SMALL)
+    with pytest.raises(ValueError, match=r"different diagram: rtol, values differ"):
+        jw.diagram(
+            P, [40.0, 51.0], chunk_size=1, checkpoint=path, **{**SMALL, "rtol": 1e-9}
+        )
+    with pytest.raises(ValueError, match=r"params\.conicity differ"):
+        jw.diagram(
+            P.replace(conicity=0.2),
+            [40.0, 50.0],
+            chunk_size=1,
+            checkpoint=path,
+            **SMALL,
+        )
+
+
+def test_checkpoint_chunk_from_another_run_refused(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path / "a")
+    other = tmp_path / "b"
+    other.mkdir()
+    # the same configuration file, but a chunk written by another configuration
+    (other / "config.json").write_text((path / "config.json").read_text())
+    store = diagram_module._Checkpoint(
+        tmp_path / "c",
+        {"another": "run"},
+        {"sweep": [(np.arange(1), 2)]},
+    )
+    store.save("sweep", 0, [np.zeros(1), np.zeros(1)])
+    (tmp_path / "c" / "sweep_00000.npz").rename(other / "sweep_00000.npz")
+    _no_work(monkeypatch)
+    with pytest.raises(ValueError, match=r"sweep_00000\.npz was written by another"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=other, **SMALL)
+
+
+# --- files ------------------------------------------------------------------------
+
+
+def test_load_refuses_what_is_not_a_diagram(small_diagram, tmp_path):
+    import xarray as xr
+
+    text = tmp_path / "notes.txt"
+    text.write_text("speed 50\n")
+    png = tmp_path / "figure.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    npz = tmp_path / "arrays.npz"
+    np.savez(npz, points=np.zeros(3))
+    foreign = tmp_path / "other.nc"
+    xr.Dataset({"temperature": ("time", np.arange(3.0))}).to_netcdf(foreign)
+    for path in (text, png, npz):
+        with pytest.raises(ValueError, match=r"is not a jaxwheel diagram: it cannot"):
+            jw.BifurcationDiagram.load(path)
+    with pytest.raises(
+        ValueError, match=r"not a jaxwheel diagram .*lacks the attribute source"
+    ) as err:
+        jw.BifurcationDiagram.load(foreign)
+    assert "points" in str(err.value) and "param_mass" not in str(err.value)
+    partial = tmp_path / "partial.nc"
+    small_diagram.to_xarray().drop_vars(["points", "final_times"]).to_netcdf(partial)
+    with pytest.raises(ValueError, match=r"lacks the variable\(s\) points, final_t"):
+        jw.BifurcationDiagram.load(partial)
+    with pytest.raises(FileNotFoundError, match="no diagram file"):
+        jw.BifurcationDiagram.load(tmp_path / "missing.nc")
+
+
+def test_netcdf_cf_attributes(small_diagram, tmp_path):
+    path = tmp_path / "d.nc"
+    small_diagram.save(path)
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        assert ds.attrs["Conventions"].startswith("CF-")
+        flags = {"result", "kind", "symmetry", "refined"}
+        for name, var in ds.variables.items():
+            assert var.attrs.get("long_name"), name
+            if name in flags:
+                values, meanings = var.attrs["flag_values"], var.attrs["flag_meanings"]
+                assert len(values) == len(meanings.split()), name
+            elif var.dtype.kind in "fiu":
+                assert var.attrs.get("units"), name
+        assert ds["speed"].attrs["units"] == "m s-1"
+        assert ds["final_times"].attrs["units"] == "s"
+        kinds = ds["kind"].attrs["flag_meanings"].split()
+        assert kinds[jw.AttractorKind.FAILED] == "failed"
+    back = jw.BifurcationDiagram.load(path)
+    np.testing.assert_array_equal(back.classification.refined, False)
+    assert back.segments(0) == small_diagram.segments(0)
+
+
+def test_segments_round_grid_values():
+    # np.linspace(50, 60, 41)[25] is 56.24999999999999
+    values = np.linspace(50.0, 60.0, 41)
+    assert values[25] != 56.25
+    kind = np.where(values < 56.2, 1, 0)[None, :, None]
+    d = _synthetic(np.zeros((1, 4, 4)), [[0.01, 0, 0, 0]], [[0, 0, 0, 0]], 50.0)
+    d = dataclasses.replace(
+        d,
+        values=values,
+        points=np.zeros((1, 41, 1, 4, 4)),
+    )
+    zeros = np.zeros((1, 41, 1))
+    c = jw.Classification(
+        kind=kind,
+        period=kind,
+        num_clusters=kind,
+        symmetry=zeros.astype(int),
+        largest_exponent=zeros,
+        exponent_stderr=zeros,
+        confidence=zeros,
+        num_points=zeros.astype(int),
+        curve_violations=zeros,
+        mirror_distance=zeros,
+        multipliers=np.full((1, 41, 1, 3), np.nan, complex),
+        refined=zeros.astype(bool),
+    )
+    d = dataclasses.replace(d, classification=c)
+    assert d.segments(0) == [(50.0, 56.0, "period-1"), (56.25, 60.0, "stationary")]

@@ -24,7 +24,6 @@ FUNCTIONS = {n: o for n, o in PUBLIC.items() if callable(o) and not inspect.iscl
 # on a listed name that no longer needs to be here, so the list only shrinks).
 KNOWN_MISSING = {
     "jaxwheel.bifurcation_name": {"Arguments", "Returns"},
-    "jaxwheel.plot.plot_cycle_branch": {"Arguments", "Returns"},
 }
 
 _ARGUMENTS = re.compile(r"^\s*(\*\*Arguments:?\*\*|Arguments:?\s*$)", re.MULTILINE)
