@@ -557,16 +557,18 @@ _MAX_SHOTS = 3
 
 
 def _clustered_periods(z: np.ndarray, max_period: int, tol: float) -> list:
-    """The periods $k$ at which the valid points `z` (n, d), split by index mod $k$
-    into $k$ groups, form $k$ separate clusters each converging (its steps
+    """The periods $k = 2^j$ at which the valid points `z` (n, d), split by index
+    mod $k$ into $k$ groups, form $k$ separate clusters each converging (its steps
     shrinking), least first; each group needs 3 points. `tol`: relative distance
     below which two clusters are one."""
     n = z.shape[0]
     scale = np.max(np.abs(z), axis=0)
     z = z / np.where(scale > 0, scale, 1.0)
     out = []
-    for k in range(1, max_period + 1):
-        if n < 3 * k:
+    # powers of two: the period-doubling cascade, whose orbits converge slowly near
+    # each doubling (one compiled shooting per k)
+    for k in (2**j for j in range(max_period.bit_length())):
+        if k > max_period or n < 3 * k:
             break
         # groups aligned with the end, so each ends at one of the last k points
         groups = [z[(n - 1 - j) % k :: k] for j in range(k)]
@@ -685,7 +687,7 @@ def classify_attractor(
     ([`jaxwheel.lyapunov_spectrum`][], over `exponent_time` seconds from the end of
     the section run, renormalised every `interval`) to tell chaos from a torus.
 
-    With `refine`, an undecided run whose points already form $k$ separate,
+    With `refine`, an undecided run whose points already form $k = 2^j$ separate,
     converging clusters (a period-$k$ orbit approached slowly, as near a period
     doubling) is decided by shooting: Newton's method on $P^k(z) = z$
     ([`jaxwheel.periodic_orbit`][]) from its latest point; if the orbit found has

@@ -870,7 +870,7 @@ def classify_diagram(
     `amplitude_tol`), with the run from the mirror initial state $-x_0$ at the same
     value and direction as mirror points, so symmetric attractors are told from
     mirror pairs (the diagram's `mirror=True` provides them; without a mirror run the
-    symmetry is `UNKNOWN`). With `refine`, an undecided run whose points form $k$
+    symmetry is `UNKNOWN`). With `refine`, an undecided run whose points form $k = 2^j$
     separate converging clusters is decided by shooting on $P^k$, as in
     [`jaxwheel.classify_attractor`][].
 
@@ -1120,7 +1120,8 @@ class _Checkpoint:
     def _read(self, path):
         """The chunk's arrays and its record, or the reason it cannot be read."""
         try:
-            with np.load(path, allow_pickle=False) as f:
+            # our own handle: np.load leaves it open when the zip is damaged
+            with open(path, "rb") as handle, np.load(handle) as f:
                 record = {k: f[k] for k in ("config_hash", "indices", "num_arrays")}
                 arrays = [f[f"a{i}"] for i in range(int(record["num_arrays"]))]
         except _UNREADABLE as e:

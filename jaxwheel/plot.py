@@ -484,21 +484,22 @@ _CYCLE_LABELS = {
 }
 
 
-def _smooth(v, y, per_segment: int = 12):
+def _smooth(v, y, stable, per_segment: int = 12):
     """A centripetal Catmull-Rom curve through the points $(v_i, y_i)$ (no loops or
-    cusps between close points), each segment at `per_segment` samples; the
-    distances are measured in units of each coordinate's range."""
-    v, y = np.asarray(v, float), np.asarray(y, float)
-    if v.size < 3:
-        return v, y
+    cusps between close points), each segment at `per_segment` samples, distances
+    measured in units of each coordinate's range; with each sample's stability (a
+    segment is stable when both its ends are)."""
+    v, y, stable = np.asarray(v, float), np.asarray(y, float), np.asarray(stable)
     span = np.array([np.ptp(v) or 1.0, np.ptp(y) or 1.0])
     p = np.stack([v, y], axis=1) / span
     # a special point may coincide with a branch point: one of them is enough
-    p = p[np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])]
+    keep = np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])
+    p, stable = p[keep], stable[keep]
     if len(p) < 3:
-        return p[:, 0] * span[0], p[:, 1] * span[1]
+        return p[:, 0] * span[0], p[:, 1] * span[1], stable
+    ends = stable[1:] & stable[:-1]
     p = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
-    out = [p[1:2]]
+    out, flags = [p[1:2]], [stable[:1]]
     for i in range(1, len(p) - 2):
         p0, p1, p2, p3 = p[i - 1], p[i], p[i + 1], p[i + 2]
         t0 = 0.0
@@ -512,8 +513,9 @@ def _smooth(v, y, per_segment: int = 12):
         b1 = (t2 - t) / (t2 - t0) * a1 + (t - t0) / (t2 - t0) * a2
         b2 = (t3 - t) / (t3 - t1) * a2 + (t - t1) / (t3 - t1) * a3
         out.append((t2 - t) / (t2 - t1) * b1 + (t - t1) / (t2 - t1) * b2)
+        flags.append(np.full(per_segment, ends[i - 1]))
     curve = np.concatenate(out) * span
-    return curve[:, 0], curve[:, 1]
+    return curve[:, 0], curve[:, 1], np.concatenate(flags)
 
 
 def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
@@ -556,25 +558,26 @@ def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
         v.insert(i, float(s.parameter))
         y.insert(i, float(s.orbit.points[0, 0]))
         stable.insert(i, bool(s.orbit.stable) and stable[i - 1])
-    stable = np.asarray(stable)
-    # one smooth piece per run of equal stability, each sharing its end points with
-    # the next so that the curve is unbroken at a change of stability
-    changes = np.flatnonzero(stable[1:] != stable[:-1]) + 1
-    bounds = np.concatenate([[0], changes, [len(v)]])
-    drawn = set()
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        lo, hi = max(a - 1, 0), b
-        vs, ys = _smooth(v[lo:hi], y[lo:hi])
-        label = "stable" if stable[a] else "unstable"
-        ax.plot(
-            vs,
-            ys,
-            "-" if stable[a] else "--",
-            color="C0" if stable[a] else "C1",
-            lw=1.8,
-            label=None if label in drawn else label,
-        )
-        drawn.add(label)
+    vs, ys, flag = _smooth(v, y, stable)
+    # one curve, split by stability; each part runs on to the first sample of the
+    # next so that the curve is unbroken where the stability changes
+    solid = flag.copy()
+    solid[1:] |= flag[:-1] & ~flag[1:]
+    dashed = ~flag
+    dashed[1:] |= ~flag[:-1] & flag[1:]
+    for part, style, color, label in (
+        (solid, "-", "C0", "stable"),
+        (dashed, "--", "C1", "unstable"),
+    ):
+        if np.any(part):
+            ax.plot(
+                np.where(part, vs, np.nan),
+                np.where(part, ys, np.nan),
+                style,
+                color=color,
+                lw=1.8,
+                label=label,
+            )
     for s in branch.special:
         vs, ys = float(s.parameter), float(s.orbit.points[0, 0])
         face = "C3" if s.trustworthy else "none"

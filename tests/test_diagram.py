@@ -299,36 +299,46 @@ def test_cli_section_json(capsys):
 # --- failed runs, result codes ------------------------------------------------------
 
 
-def test_stuck_run_reaching_its_end_is_successful(small_diagram):
-    # At 40 m/s every run sticks and returns fewer than 4 points before t_max: that
-    # is the answer (stationary), not a failure. The integrator's code is kept.
-    n = np.asarray(small_diagram.num_points)[:, 0]
-    assert np.all(n < SMALL["samples"])  # fewer points than asked...
-    np.testing.assert_array_equal(small_diagram.result, 0)  # ...and successful
-    ds = small_diagram.to_xarray()
+@pytest.fixture(scope="module")
+def limits_diagram():
+    # issue 20 item 3: at 5 and 10 mm/s the creep forces are so stiff that the runs
+    # stop at the step limit (10^7 by default, hit within 100 s; 3e5 here, hit
+    # within 1.1 s: the same outcome, sooner). At 40 m/s the runs stick and stop
+    # returning to the section: 2 of 5 points by t_max.
+    return jw.diagram(
+        P,
+        [0.005, 0.01, 40.0],
+        transient=100.0,
+        samples=5,
+        directions=("independent",),
+        max_steps=300_000,
+        progress=False,
+    )
+
+
+def test_stuck_run_reaching_its_end_is_successful(limits_diagram):
+    # Fewer points than asked by t_max is the answer (stationary), not a failure:
+    # the diagram keeps the integrator's code (poincare's max_time_reached before).
+    d = limits_diagram
+    assert np.all(np.asarray(d.num_points)[0, 2] < 5)  # fewer points than asked
+    np.testing.assert_array_equal(d.result[0, 2], jw.RESULTS.successful._value)
+    np.testing.assert_array_equal(d.final_times[0, 2], 115.0)  # ran to t_max
+    ds = d.to_xarray()
     meanings = ds["result"].attrs["flag_meanings"].split()
     assert meanings[0] == "successful" and "max_steps_reached" in meanings
     np.testing.assert_array_equal(ds["result"].attrs["flag_values"], range(6))
 
 
-def test_failed_runs_are_failed_in_data_text_and_figure():
-    # issue 20 item 3: at 5 and 10 mm/s the creep forces are so stiff that the runs
-    # stop at the step limit (10^7 by default; a small one here, same outcome). A
-    # failed run is "failed", never "stationary" (it found no point either).
-    d = jw.diagram(
-        P,
-        [0.005, 0.01],
-        transient=100.0,
-        samples=5,
-        directions=("independent",),
-        max_steps=2000,
-        progress=False,
-    )
+def test_failed_runs_are_failed_in_data_text_and_figure(limits_diagram):
+    # a failed run is "failed", never "stationary" (it found no point either)
+    d = limits_diagram
     code = jw.RESULTS.max_steps_reached._value
-    np.testing.assert_array_equal(d.result, code)
-    np.testing.assert_array_equal(d.classification.kind, jw.AttractorKind.FAILED)
+    np.testing.assert_array_equal(d.result[0, :2], code)
+    kind = np.asarray(d.classification.kind)[0]
+    np.testing.assert_array_equal(kind[:2], jw.AttractorKind.FAILED)
+    np.testing.assert_array_equal(kind[2], jw.AttractorKind.STATIONARY)
     np.testing.assert_array_equal(d.classification.symmetry, jw.Symmetry.UNKNOWN)
-    assert d.segments(0) == [(0.005, 0.01, "failed")]
+    assert d.segments(0) == [(0.005, 0.01, "failed"), (40.0, 40.0, "stationary")]
     one = jax.tree_util.tree_map(lambda a: a[0, 0, 0], d.classification)
     assert one.describe().startswith("failed")
     from matplotlib.colors import to_rgba
@@ -336,10 +346,15 @@ def test_failed_runs_are_failed_in_data_text_and_figure():
     from jaxwheel.plot import KIND_COLORS, plot_diagram
 
     fig = plot_diagram(d)
-    strip = fig.axes[1]
-    faces = {tuple(p.get_facecolor()) for p in strip.patches}
-    assert faces == {to_rgba(KIND_COLORS["failed"])}
-    assert to_rgba(KIND_COLORS["stationary"]) not in faces
+    panel, strip = fig.axes
+    faces = [to_rgba(p.get_facecolor()) for p in strip.patches]
+    assert faces == [to_rgba(KIND_COLORS["failed"])] * 2 + [
+        to_rgba(KIND_COLORS["stationary"])
+    ]
+    # the failed runs draw nothing (no stationary line at 5 and 10 mm/s)
+    (line,) = [ln for ln in panel.get_lines() if "stationary" in ln.get_label()]
+    x, y = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+    np.testing.assert_array_equal(x[np.isfinite(y)], [40.0])
 
 
 # --- checkpoints ----------------------------------------------------------------------
@@ -483,17 +498,12 @@ def test_netcdf_cf_attributes(small_diagram, tmp_path):
 
 
 def test_segments_round_grid_values():
-    # np.linspace(50, 60, 41)[25] is 56.24999999999999
-    values = np.linspace(50.0, 60.0, 41)
-    assert values[25] != 56.25
-    kind = np.where(values < 56.2, 1, 0)[None, :, None]
-    d = _synthetic(np.zeros((1, 4, 4)), [[0.01, 0, 0, 0]], [[0, 0, 0, 0]], 50.0)
-    d = dataclasses.replace(
-        d,
-        values=values,
-        points=np.zeros((1, 41, 1, 4, 4)),
-    )
-    zeros = np.zeros((1, 41, 1))
+    # a grid as np.arange makes it: 55.099999999999994 where 55.1 was meant
+    values = np.arange(55.0, 57.0, 0.05)
+    n = values.size
+    assert repr(float(values[2])) == "55.099999999999994"
+    kind = np.where(np.arange(n) < 2, 1, 0)[None, :, None]
+    zeros = np.zeros((1, n, 1))
     c = jw.Classification(
         kind=kind,
         period=kind,
@@ -505,8 +515,13 @@ def test_segments_round_grid_values():
         num_points=zeros.astype(int),
         curve_violations=zeros,
         mirror_distance=zeros,
-        multipliers=np.full((1, 41, 1, 3), np.nan, complex),
+        multipliers=np.full((1, n, 1, 3), np.nan, complex),
         refined=zeros.astype(bool),
     )
-    d = dataclasses.replace(d, classification=c)
-    assert d.segments(0) == [(50.0, 56.0, "period-1"), (56.25, 60.0, "stationary")]
+    d = _synthetic(np.zeros((1, 4, 4)), [[0.01, 0, 0, 0]], [[0, 0, 0, 0]], 55.0)
+    d = dataclasses.replace(
+        d, values=values, points=np.zeros((1, n, 1, 4, 4)), classification=c
+    )
+    segments = d.segments(0)
+    assert segments == [(55.0, 55.05, "period-1"), (55.1, 56.95, "stationary")]
+    assert [repr(x) for x in segments[1][:2]] == ["55.1", "56.95"]

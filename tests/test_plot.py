@@ -51,7 +51,10 @@ def _line(ax, label):
 
 def test_diagram_both_sweeps_visible_and_stationary_at_its_value():
     diag = _diagram()
-    assert diag.segments(0) == [(40.0, 42.5, "stationary"), (45.0, 50.0, "symmetric period-1")]
+    assert diag.segments(0) == [
+        (40.0, 42.5, "stationary"),
+        (45.0, 50.0, "symmetric period-1"),
+    ]
     fig = plot_diagram(diag)
     up, down, strip = fig.axes
     for ax, name in ((up, "sweep up"), (down, "sweep down")):
