@@ -133,12 +133,14 @@ def test_cycle_branch_smooth_labelled_unstable_visible():
     assert unstable.get_linestyle() == "--" and stable.get_linestyle() == "-"
     assert to_rgba(unstable.get_color()) != to_rgba(stable.get_color())
     # smooth: many samples between the branch points, through every one of them
-    for line in (stable, unstable):
-        x, y = line.get_xdata(), line.get_ydata()
-        assert len(x) > 20
+    # (each line is NaN where the other stability is drawn)
     drawn = np.concatenate(
         [np.stack([ln.get_xdata(), ln.get_ydata()], -1) for ln in (stable, unstable)]
     )
+    drawn = drawn[np.all(np.isfinite(drawn), axis=1)]
+    assert len(drawn) > 10 * len(branch.parameter)
+    for line in (stable, unstable):
+        assert np.sum(np.isfinite(line.get_ydata())) > 20
     for v, y in zip(branch.parameter, branch.points[:, 0, 0]):
         assert np.min(np.hypot(drawn[:, 0] - v, (drawn[:, 1] - y) * 100)) < 1e-9
     # the curve is the parabola v = 44 + (100 (y - 0.02))^2 to 1 % of its width
