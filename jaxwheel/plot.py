@@ -578,17 +578,23 @@ def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
                 lw=1.8,
                 label=label,
             )
-    for s in branch.special:
+    # labels of special points close in speed are stacked, each with a leader line
+    width = (max(v) - min(v)) or 1.0
+    placed = []
+    for s in sorted(branch.special, key=lambda s: float(s.parameter)):
         vs, ys = float(s.parameter), float(s.orbit.points[0, 0])
         face = "C3" if s.trustworthy else "none"
         ax.plot(vs, ys, "o", color="C3", markerfacecolor=face, zorder=3)
+        level = sum(abs(vs - other) < 0.08 * width for other in placed)
+        placed.append(vs)
         ax.annotate(
             _CYCLE_LABELS[bifurcation_name(s.kind)],
             (vs, ys),
             textcoords="offset points",
-            xytext=(6, 6),
+            xytext=(12, 6 + 16 * level),
             fontsize=9,
             bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7", alpha=0.85),
+            arrowprops=dict(arrowstyle="-", color="0.5", lw=0.8),
         )
     ax.set_xlabel("speed $V$ [m/s]")
     ax.set_ylabel("$y$ at the section [m]")
