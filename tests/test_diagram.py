@@ -1,10 +1,12 @@
 """Brute-force bifurcation diagrams: values, persistence, resume, sharding, CLI."""
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -292,3 +294,234 @@ def test_cli_section_json(capsys):
     np.testing.assert_allclose(
         out["points"][0], [0.0223797, 0, 0.00264452, -0.461615], atol=1e-5
     )  # rtol 1e-7 of the CLI default
+
+
+# --- failed runs, result codes ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def limits_diagram():
+    # issue 20 item 3: at 5 and 10 mm/s the creep forces are so stiff that the runs
+    # stop at the step limit (10^7 by default, hit within 100 s; 3e5 here, hit
+    # within 1.1 s: the same outcome, sooner). At 40 m/s the runs stick and stop
+    # returning to the section: 2 of 5 points by t_max.
+    return jw.diagram(
+        P,
+        [0.005, 0.01, 40.0],
+        transient=100.0,
+        samples=5,
+        directions=("independent",),
+        max_steps=300_000,
+        progress=False,
+    )
+
+
+def test_stuck_run_reaching_its_end_is_successful(limits_diagram):
+    # Fewer points than asked by t_max is the answer (stationary), not a failure:
+    # the diagram keeps the integrator's code (poincare's max_time_reached before).
+    d = limits_diagram
+    assert np.all(np.asarray(d.num_points)[0, 2] < 5)  # fewer points than asked
+    np.testing.assert_array_equal(d.result[0, 2], jw.RESULTS.successful._value)
+    np.testing.assert_array_equal(d.final_times[0, 2], 115.0)  # ran to t_max
+    ds = d.to_xarray()
+    meanings = ds["result"].attrs["flag_meanings"].split()
+    assert meanings[0] == "successful" and "max_steps_reached" in meanings
+    np.testing.assert_array_equal(ds["result"].attrs["flag_values"], range(6))
+
+
+def test_failed_runs_are_failed_in_data_text_and_figure(limits_diagram):
+    # a failed run is "failed", never "stationary" (it found no point either)
+    d = limits_diagram
+    code = jw.RESULTS.max_steps_reached._value
+    np.testing.assert_array_equal(d.result[0, :2], code)
+    kind = np.asarray(d.classification.kind)[0]
+    np.testing.assert_array_equal(kind[:2], jw.AttractorKind.FAILED)
+    np.testing.assert_array_equal(kind[2], jw.AttractorKind.STATIONARY)
+    np.testing.assert_array_equal(d.classification.symmetry, jw.Symmetry.UNKNOWN)
+    assert d.segments(0) == [(0.005, 0.01, "failed"), (40.0, 40.0, "stationary")]
+    one = jax.tree_util.tree_map(lambda a: a[0, 0, 0], d.classification)
+    assert one.describe().startswith("failed")
+    from matplotlib.colors import to_rgba
+
+    from jaxwheel.plot import KIND_COLORS, plot_diagram
+
+    fig = plot_diagram(d)
+    panel, strip = fig.axes
+    faces = [to_rgba(p.get_facecolor()) for p in strip.patches]
+    assert faces == [to_rgba(KIND_COLORS["failed"])] * 2 + [
+        to_rgba(KIND_COLORS["stationary"])
+    ]
+    # the failed runs draw nothing (no stationary line at 5 and 10 mm/s)
+    (line,) = [ln for ln in panel.get_lines() if "stationary" in ln.get_label()]
+    x, y = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+    np.testing.assert_array_equal(x[np.isfinite(y)], [40.0])
+
+
+# --- checkpoints ----------------------------------------------------------------------
+
+
+def _full_checkpoint(tmp_path):
+    jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=tmp_path, **SMALL)
+    return tmp_path
+
+
+def _no_work(monkeypatch):
+    def refuse(*args, **kw):
+        raise AssertionError("work started")
+
+    monkeypatch.setattr(diagram_module, "_sweep_chunk", refuse)
+
+
+def test_checkpoint_swapped_chunks_refused_before_work(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path)
+    a, b = path / "sweep_00000.npz", path / "sweep_00001.npz"
+    tmp = path / "swap"
+    a.rename(tmp), b.rename(a), tmp.rename(b)
+    _no_work(monkeypatch)
+    with pytest.raises(ValueError, match=r"sweep_00000\.npz holds indices 1\.\.1"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+
+
+def test_checkpoint_truncated_chunk_named_and_recomputed(
+    small_diagram, tmp_path, monkeypatch
+):
+    path = _full_checkpoint(tmp_path)
+    chunk = path / "sweep_00001.npz"
+    chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
+    calls = []
+    original = diagram_module._sweep_chunk
+    monkeypatch.setattr(
+        diagram_module, "_sweep_chunk", lambda *a: calls.append(1) or original(*a)
+    )
+    with pytest.warns(UserWarning, match=r"sweep_00001\.npz is damaged \(BadZipFile"):
+        d = jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+    assert len(calls) == 1  # only the damaged chunk
+    np.testing.assert_array_equal(
+        np.asarray(d.points), np.asarray(small_diagram.points)
+    )
+    # and it was written back whole: a third run computes nothing
+    _no_work(monkeypatch)
+    jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=path, **SMALL)
+
+
+def test_checkpoint_other_configuration_refused_naming_fields(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path)
+    _no_work(monkeypatch)
+    # chunk_size is part of the configuration: the same grid in other chunks would
+    # be read with the old chunks' shapes
+    with pytest.raises(ValueError, match=r"different diagram: chunk_size differ"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=2, checkpoint=path, **SMALL)
+    with pytest.raises(ValueError, match=r"different diagram: rtol, values differ"):
+        jw.diagram(
+            P, [40.0, 51.0], chunk_size=1, checkpoint=path, **{**SMALL, "rtol": 1e-9}
+        )
+    with pytest.raises(ValueError, match=r"params\.conicity differ"):
+        jw.diagram(
+            P.replace(conicity=0.2),
+            [40.0, 50.0],
+            chunk_size=1,
+            checkpoint=path,
+            **SMALL,
+        )
+
+
+def test_checkpoint_chunk_from_another_run_refused(tmp_path, monkeypatch):
+    path = _full_checkpoint(tmp_path / "a")
+    other = tmp_path / "b"
+    other.mkdir()
+    # the same configuration file, but a chunk written by another configuration
+    (other / "config.json").write_text((path / "config.json").read_text())
+    store = diagram_module._Checkpoint(
+        tmp_path / "c",
+        {"another": "run"},
+        {"sweep": [(np.arange(1), 2)]},
+    )
+    store.save("sweep", 0, [np.zeros(1), np.zeros(1)])
+    (tmp_path / "c" / "sweep_00000.npz").rename(other / "sweep_00000.npz")
+    _no_work(monkeypatch)
+    with pytest.raises(ValueError, match=r"sweep_00000\.npz was written by another"):
+        jw.diagram(P, [40.0, 50.0], chunk_size=1, checkpoint=other, **SMALL)
+
+
+# --- files ------------------------------------------------------------------------
+
+
+def test_load_refuses_what_is_not_a_diagram(small_diagram, tmp_path):
+    import xarray as xr
+
+    text = tmp_path / "notes.txt"
+    text.write_text("speed 50\n")
+    png = tmp_path / "figure.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    npz = tmp_path / "arrays.npz"
+    np.savez(npz, points=np.zeros(3))
+    foreign = tmp_path / "other.nc"
+    xr.Dataset({"temperature": ("time", np.arange(3.0))}).to_netcdf(foreign)
+    for path in (text, png, npz):
+        with pytest.raises(ValueError, match=r"is not a jaxwheel diagram: it cannot"):
+            jw.BifurcationDiagram.load(path)
+    with pytest.raises(
+        ValueError, match=r"not a jaxwheel diagram .*lacks the attribute source"
+    ) as err:
+        jw.BifurcationDiagram.load(foreign)
+    assert "points" in str(err.value) and "param_mass" not in str(err.value)
+    partial = tmp_path / "partial.nc"
+    small_diagram.to_xarray().drop_vars(["points", "final_times"]).to_netcdf(partial)
+    with pytest.raises(ValueError, match=r"lacks the variable\(s\) points, final_t"):
+        jw.BifurcationDiagram.load(partial)
+    with pytest.raises(FileNotFoundError, match="no diagram file"):
+        jw.BifurcationDiagram.load(tmp_path / "missing.nc")
+
+
+def test_netcdf_cf_attributes(small_diagram, tmp_path):
+    path = tmp_path / "d.nc"
+    small_diagram.save(path)
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        assert ds.attrs["Conventions"].startswith("CF-")
+        flags = {"result", "kind", "symmetry", "refined"}
+        for name, var in ds.variables.items():
+            assert var.attrs.get("long_name"), name
+            if name in flags:
+                values, meanings = var.attrs["flag_values"], var.attrs["flag_meanings"]
+                assert len(values) == len(meanings.split()), name
+            elif var.dtype.kind in "fiu":
+                assert var.attrs.get("units"), name
+        assert ds["speed"].attrs["units"] == "m s-1"
+        assert ds["final_times"].attrs["units"] == "s"
+        kinds = ds["kind"].attrs["flag_meanings"].split()
+        assert kinds[jw.AttractorKind.FAILED] == "failed"
+    back = jw.BifurcationDiagram.load(path)
+    np.testing.assert_array_equal(back.classification.refined, False)
+    assert back.segments(0) == small_diagram.segments(0)
+
+
+def test_segments_round_grid_values():
+    # a grid as np.arange makes it: 55.099999999999994 where 55.1 was meant
+    values = np.arange(55.0, 57.0, 0.05)
+    n = values.size
+    assert repr(float(values[2])) == "55.099999999999994"
+    kind = np.where(np.arange(n) < 2, 1, 0)[None, :, None]
+    zeros = np.zeros((1, n, 1))
+    c = jw.Classification(
+        kind=kind,
+        period=kind,
+        num_clusters=kind,
+        symmetry=zeros.astype(int),
+        largest_exponent=zeros,
+        exponent_stderr=zeros,
+        confidence=zeros,
+        num_points=zeros.astype(int),
+        curve_violations=zeros,
+        mirror_distance=zeros,
+        multipliers=np.full((1, n, 1, 3), np.nan, complex),
+        refined=zeros.astype(bool),
+    )
+    d = _synthetic(np.zeros((1, 4, 4)), [[0.01, 0, 0, 0]], [[0, 0, 0, 0]], 55.0)
+    d = dataclasses.replace(
+        d, values=values, points=np.zeros((1, n, 1, 4, 4)), classification=c
+    )
+    segments = d.segments(0)
+    assert segments == [(55.0, 55.05, "period-1"), (55.1, 56.95, "stationary")]
+    assert [repr(x) for x in segments[1][:2]] == ["55.1", "56.95"]
