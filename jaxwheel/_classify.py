@@ -506,6 +506,8 @@ def classify_attractor(
     zero_tol: float = 0.01,
     confidence: float = 3.0,
     solver: EventDrivenSolver = EventDrivenSolver(),
+    max_steps: int = 10_000_000,
+    max_events: int = 10_000_000,
 ) -> Classification:
     r"""Classify the attractor the wheelset reaches from `x0`.
 
@@ -533,6 +535,8 @@ def classify_attractor(
     - `zero_tol`, `confidence`: chaotic when $\lambda_1 >$ `zero_tol` +
         `confidence` $\sigma$ (as in [`jaxwheel.classify_points`][]).
     - `solver`: the [`jaxwheel.EventDrivenSolver`][] of every integration.
+    - `max_steps`, `max_events`: limits of the section run (as in
+        [`jaxwheel.poincare`][]).
 
     **Returns:** a [`jaxwheel.Classification`][] with the batch shape of `x0` and the
     parameters broadcast.
@@ -563,6 +567,8 @@ def classify_attractor(
         rtol=rtol,
         atol=atol,
         solver=solver,
+        max_steps=max_steps,
+        max_events=max_events,
         throw=False,
     )
     options = wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence)

@@ -2,12 +2,12 @@
 
 [`register`][] adds both to an `argparse` subparsers object; each sets
 `func=handler`; `handler(args)` prints the result and returns 0, or raises
-`SystemExit` with a message on bad input or when no Hopf point is found.
+`jaxwheel.cli.CommandError` (a `SystemExit` with the message): exit status 2 on bad
+input, 1 when no Hopf point is found.
 """
 
 import argparse
 import json
-from typing import NoReturn
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -20,35 +20,45 @@ from ._hopf import (
     sign_changes,
 )
 from ._lyapunov_coefficient import criticality
-from ._params import parse_sets, WheelsetParams
+from ._params import WheelsetParams
+from .cli import (
+    CommandError,
+    FAILED,
+    make_params,
+    positive_int,
+    prepare_output,
+    refuse_sets,
+    save_figure,
+)
 
 
 _SPEED_SEARCH = (1.0, 1000.0)  # m/s, where B(V) is searched for its sign change
 _NORMALISATION = "<q,q> = 1, <p,q> = 1, state [y, ydot, psi, psidot] in SI units"
 
 
-def _params(args) -> WheelsetParams:
-    changes = parse_sets(args.set)
-    if getattr(args, "conicity", None) is not None:
-        changes["conicity"] = args.conicity
-    return WheelsetParams().replace(**changes)
+def _params(args, swept: tuple[str, ...] = ()) -> WheelsetParams:
+    # the speed is what is located, so a --set of it would be ignored: refuse it
+    refuse_sets(args, ("speed",), "the Hopf speed is what is located.")
+    refuse_sets(args, swept, "it is what is swept (--from/--to/--num).")
+    return make_params(args)
 
 
-def _fail(command: str, message: str) -> NoReturn:
-    # SystemExit with a message: printed to stderr, exit status 1 (as jaxwheel.cli).
-    raise SystemExit(f"jaxwheel {command}: error: {message}")
+def _search(args) -> tuple[float, float]:
+    lo, hi = args.search
+    if not 0 < lo < hi < float("inf"):
+        raise CommandError(f"--search needs 0 < LOW < HIGH < inf, got {lo:g} {hi:g}.")
+    return lo, hi
 
 
 def _run_hopf(args) -> int:
-    try:
-        params = _params(args)
-    except ValueError as e:
-        _fail("hopf", str(e))
-    lo, hi = args.search
+    params = _params(args)
+    lo, hi = _search(args)
     try:
         hopf = boundary_hopf(params, search=(lo, hi))
     except eqx.EquinoxRuntimeError:
-        _fail("hopf", f"no Hopf point B(V) = 0 found for V in [{lo}, {hi}] m/s.")
+        raise CommandError(
+            f"no Hopf point B(V) = 0 found for V in [{lo:g}, {hi:g}] m/s.", FAILED
+        ) from None
     lc = boundary_lyapunov_coefficient(hopf.params)
     l1 = float(lc.l1)
     eig = np.asarray(hopf.eigenvalues_plus)
@@ -86,24 +96,23 @@ def _run_hopf(args) -> int:
 
 
 def _run_conicity(args) -> int:
-    try:
-        params = _params(args)
-    except ValueError as e:
-        _fail("conicity", str(e))
+    params = _params(args, swept=("conicity",))
     if args.num < 2:
-        _fail("conicity", "--num must be at least 2.")
+        raise CommandError("--num must be at least 2.")
     if not 0 <= args.start < args.stop:
-        _fail("conicity", "need 0 <= --from < --to.")
+        raise CommandError("need 0 <= --from < --to.")
+    search = _search(args)
+    plot = prepare_output(args.plot, "--plot", kind="figure")  # before the work
     conicities = jnp.linspace(args.start, args.stop, args.num)
-    sweep = conicity_study(params, conicities, search=tuple(args.search))
+    sweep = conicity_study(params, conicities, search=search)
     value = np.asarray(sweep.value)
     speed = np.asarray(sweep.speed)
     l1 = np.asarray(sweep.l1)
     roots = sign_changes(value, l1)
-    if args.plot:
+    if plot is not None:
         from .plot import plot_conicity_study
 
-        plot_conicity_study(sweep).savefig(args.plot)
+        save_figure(plot_conicity_study(sweep), plot)
     if args.json:
 
         def clean(a):
@@ -126,8 +135,8 @@ def _run_conicity(args) -> int:
         print("l1 changes sign at conicity " + ", ".join(f"{r:.5f}" for r in roots))
     else:
         print("l1 does not change sign over the sweep.")
-    if args.plot:
-        print(f"plot written to {args.plot}")
+    if plot is not None:
+        print(f"plot written to {plot}")
     return 0
 
 
@@ -137,7 +146,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="NAME=VALUE",
         help="override a WheelsetParams field (repeatable), e.g. --set "
-        "static_friction=1000; speed is ignored (it is what is located)",
+        "static_friction=1000 (not speed: it is what is located)",
     )
     parser.add_argument(
         "--search",
@@ -145,7 +154,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=list(_SPEED_SEARCH),
         metavar=("LOW", "HIGH"),
-        help="speed interval searched for B(V) = 0 [m/s] (default: 1 1000)",
+        help="speed interval searched for B(V) = 0 [m/s]",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -159,7 +168,13 @@ def register(subparsers) -> None:
         "alpha-/omega- = 0 of the wheelset's boundary equilibria and report the "
         "first Lyapunov coefficient of f+ there (Kuznetsov's formula).",
     )
-    hopf.add_argument("--conicity", type=float, default=None, metavar="L")
+    hopf.add_argument(
+        "--conicity",
+        type=float,
+        default=None,
+        metavar="L",
+        help="equivalent conicity lambda [default: WheelsetParams' 0.15]",
+    )
     _common(hopf)
     hopf.set_defaults(func=_run_hopf)
 
@@ -168,9 +183,20 @@ def register(subparsers) -> None:
         help="Hopf speed and l1 against conicity (paper Figs. 23/24)",
         description="Sweep the conicity (vmapped): Hopf speed B(V) = 0 and l1.",
     )
-    con.add_argument("--from", dest="start", type=float, default=0.01, metavar="A")
-    con.add_argument("--to", dest="stop", type=float, default=0.6, metavar="B")
-    con.add_argument("--num", type=int, default=60, metavar="N")
+    con.add_argument(
+        "--from",
+        dest="start",
+        type=float,
+        default=0.01,
+        metavar="A",
+        help="first conicity",
+    )
+    con.add_argument(
+        "--to", dest="stop", type=float, default=0.6, metavar="B", help="last conicity"
+    )
+    con.add_argument(
+        "--num", type=positive_int, default=60, metavar="N", help="number of conicities"
+    )
     con.add_argument("--plot", default=None, metavar="FILE", help="save a figure")
     _common(con)
     con.set_defaults(func=_run_conicity)

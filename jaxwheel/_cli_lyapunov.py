@@ -2,14 +2,31 @@
 
 [`register`][] adds both to an `argparse` subparsers object, each with
 `func=handler`; a handler prints its result (one JSON object with `--json`) and
-returns 0.
+returns 0, or 1 when a run failed (stopped at `--max-steps`/`--max-events` or
+diverged).
 """
 
 import time
 
 import numpy as np
 
-from .cli import _emit, add_common, make_params, parse_state
+from .cli import (
+    _add_tolerances,
+    _emit,
+    accepted,
+    add_common,
+    add_limits,
+    CommandError,
+    FAILED,
+    failed_codes,
+    failure_hint,
+    finite_float,
+    limits,
+    make_params,
+    parse_state,
+    positive_int,
+    result_names,
+)
 
 
 def _finite_or_none(values):
@@ -21,6 +38,7 @@ def _run_lyapunov(args) -> int:
 
     params = make_params(args)
     x0 = parse_state(args.x0)
+    _check_times(args)
     start = time.perf_counter()
     spec = lyapunov_spectrum(
         params,
@@ -31,11 +49,14 @@ def _run_lyapunov(args) -> int:
         rtol=args.rtol,
         atol=args.atol,
         throw=False,
+        **limits(args),
     )
     elapsed = time.perf_counter() - start
     exponents = np.asarray(spec.exponents)
     stderr = np.asarray(spec.stderr)
     message = spec.result._enumeration[spec.result]
+    name = result_names()[int(spec.result._value)]
+    failed = bool(failed_codes(int(spec.result._value)))
     payload = {
         "exponents": _finite_or_none(exponents),
         "stderr": _finite_or_none(stderr),
@@ -48,6 +69,8 @@ def _run_lyapunov(args) -> int:
         "interval": args.interval,
         "rtol": args.rtol,
         "atol": args.atol,
+        "result": name,
+        "failed": failed,
         "message": message,
     }
     lines = [
@@ -62,10 +85,23 @@ def _run_lyapunov(args) -> int:
         f"exponents below about {spec.resolution:.0f} 1/s are not resolved at this "
         "interval (shorten --interval to resolve them)"
     )
-    if message:
+    if failed:
+        lines.append(
+            f"failed: an interval's run stopped ({name}): {failure_hint(name)}; the "
+            "exponents above are not the attractor's"
+        )
+    elif message:
         lines.append(f"note: {message}")
     _emit(args, payload, "\n".join(lines))
-    return 0
+    return FAILED if failed else 0
+
+
+def _check_times(args) -> None:
+    for option in ("transient", "time", "interval"):
+        value = getattr(args, option)
+        if not value >= 0 or (option != "transient" and value == 0):
+            relation = ">= 0" if option == "transient" else "> 0"
+            raise CommandError(f"--{option} must be {relation}, got {value:g}.")
 
 
 def _run_classify(args) -> int:
@@ -73,6 +109,8 @@ def _run_classify(args) -> int:
 
     params = make_params(args)
     x0 = parse_state(args.x0)
+    _check_times(args)
+    extra = accepted(classify_attractor, limits(args), "classify")
     start = time.perf_counter()
     c = classify_attractor(
         params,
@@ -83,9 +121,12 @@ def _run_classify(args) -> int:
         interval=args.interval,
         rtol=args.rtol,
         atol=args.atol,
+        **extra,
     )
     elapsed = time.perf_counter() - start
     kind = AttractorKind(int(c.kind))
+    # a run stopped at a limit or diverged (newer classifications say so)
+    failed = kind.name == "FAILED"
     period = int(c.period)
     lam = float(c.largest_exponent)
     payload = {
@@ -100,16 +141,22 @@ def _run_classify(args) -> int:
         "speed": float(params.speed),
         "x0": x0.tolist(),
         "transient": args.transient,
+        "failed": failed,
     }
     text = (
         f"V = {float(params.speed):g} m/s from x0 = {x0.tolist()}: {c.describe()} "
         f"({int(c.num_points)} section points after {args.transient:g} s; "
         f"{elapsed:.1f} s wall)"
     )
-    if not np.isfinite(lam):
+    if failed:
+        text += (
+            "\nfailed: the run stopped at a limit or diverged: raise --max-steps/"
+            "--max-events (or loosen --rtol/--atol)"
+        )
+    elif not np.isfinite(lam):
         text += "\n(no exponent needed: the section points decide)"
     _emit(args, payload, text)
-    return 0
+    return FAILED if failed else 0
 
 
 def register(subparsers) -> None:
@@ -119,13 +166,20 @@ def register(subparsers) -> None:
     )
     add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
-    p.add_argument("--time", type=float, default=100.0, help="averaging time [s]")
-    p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
     p.add_argument(
-        "--interval", type=float, default=0.5, help="renormalisation interval [s]"
+        "--time", type=finite_float, default=100.0, help="averaging time [s]"
     )
-    p.add_argument("--rtol", type=float, default=1e-7)
-    p.add_argument("--atol", type=float, default=1e-7)
+    p.add_argument(
+        "--transient", type=finite_float, default=100.0, help="time before [s]"
+    )
+    p.add_argument(
+        "--interval",
+        type=finite_float,
+        default=0.5,
+        help="renormalisation interval [s]",
+    )
+    _add_tolerances(p)
+    add_limits(p, 1_000_000, 4096, "per renormalisation interval")
     p.set_defaults(func=_run_lyapunov)
 
     p = subparsers.add_parser(
@@ -135,14 +189,24 @@ def register(subparsers) -> None:
     )
     add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
-    p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
-    p.add_argument("--points", type=int, default=100, help="section points to use")
     p.add_argument(
-        "--time", type=float, default=100.0, help="averaging time of the exponent [s]"
+        "--transient", type=finite_float, default=100.0, help="time before [s]"
     )
     p.add_argument(
-        "--interval", type=float, default=0.5, help="renormalisation interval [s]"
+        "--points", type=positive_int, default=100, help="section points to use"
     )
-    p.add_argument("--rtol", type=float, default=1e-7)
-    p.add_argument("--atol", type=float, default=1e-7)
+    p.add_argument(
+        "--time",
+        type=finite_float,
+        default=100.0,
+        help="averaging time of the exponent [s]",
+    )
+    p.add_argument(
+        "--interval",
+        type=finite_float,
+        default=0.5,
+        help="renormalisation interval [s]",
+    )
+    _add_tolerances(p)
+    add_limits(p, 10_000_000, 10_000_000, "of the section run")
     p.set_defaults(func=_run_classify)

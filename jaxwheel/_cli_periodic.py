@@ -1,7 +1,8 @@
 """The `jaxwheel critical-speed` and `jaxwheel cycles` subcommands.
 
 [`register`][] adds both to an `argparse` subparsers object; each sets
-`func=handler`, where `handler(args) -> int` is the exit status.
+`func=handler`, where `handler(args) -> int` is the exit status (1 when the shooting
+or the continuation fails, a run stopping at `--max-steps`/`--max-events` included).
 """
 
 import argparse
@@ -16,6 +17,21 @@ def _params(args):
     from .cli import make_params
 
     return make_params(args)
+
+
+def _shooting(args):
+    # the limits of every integration of the shooting (and its transient)
+    from ._periodic import Shooting
+    from .cli import limits
+
+    return Shooting(**limits(args))
+
+
+def _check_transient(args):
+    from .cli import CommandError
+
+    if not args.transient >= 0:
+        raise CommandError(f"--transient must be >= 0, got {args.transient:g}.")
 
 
 def _state(text: str) -> np.ndarray:
@@ -37,15 +53,21 @@ def _run_critical(args) -> int:
     import equinox as eqx
 
     from ._critical import critical_speed
+    from ._periodic import CycleContinuation
+    from .cli import refuse_sets
 
+    refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")
     params = _params(args)
+    x0 = _state(args.x0)
+    _check_transient(args)
     try:
         cs = critical_speed(
             params,
             start_speed=args.start_speed,
-            x0=_state(args.x0),
+            x0=x0,
             transient=args.transient,
             hopf=not args.no_hopf,
+            continuation=CycleContinuation(shooting=_shooting(args)),
         )
     except (RuntimeError, eqx.EquinoxRuntimeError) as e:
         return _fail("critical-speed", str(e))
@@ -91,13 +113,19 @@ def _run_cycles(args) -> int:
         CycleContinuation,
         periodic_orbit,
     )
+    from .cli import CommandError, prepare_output, refuse_sets, save_figure
 
     if args.start == args.stop:
-        return _fail("cycles", "need --from and --to to differ.")
+        raise CommandError("need --from and --to to differ.")
+    refuse_sets(args, ("speed",), "cycles start at --from and continue to --to.")
     params = _params(args).replace(speed=args.start)
+    x0 = _state(args.x0)
+    _check_transient(args)
+    plot = prepare_output(args.plot, "--plot", kind="figure")  # before the work
+    shooting = _shooting(args)
     try:
-        orbit = periodic_orbit(params, _state(args.x0), transient=args.transient)
-        algorithm = CycleContinuation(ds_max=args.ds_max)
+        orbit = periodic_orbit(params, x0, transient=args.transient, shooting=shooting)
+        algorithm = CycleContinuation(ds_max=args.ds_max, shooting=shooting)
         branch = continue_cycles(
             orbit,
             algorithm=algorithm,
@@ -135,8 +163,8 @@ def _run_cycles(args) -> int:
         },
         "stop": branch.stop._enumeration[branch.stop],
     }
-    if args.plot:
-        plot_cycle_branch(branch).savefig(args.plot)
+    if plot is not None:
+        save_figure(_plot_cycle_branch()(branch), plot)
     if args.json:
         print(json.dumps(payload))
         return 0
@@ -161,9 +189,16 @@ def _run_cycles(args) -> int:
         if not s["trustworthy"]:
             extra += " (multipliers not trustworthy)"
         print(f"{s['type']:>18} at V = {s['speed']:.6f} m/s{extra}")
-    if args.plot:
-        print(f"plot written to {args.plot}")
+    if plot is not None:
+        print(f"plot written to {plot}")
     return 0
+
+
+def _plot_cycle_branch():
+    # the figure lives in jaxwheel.plot once it has moved there
+    from . import plot
+
+    return getattr(plot, "plot_cycle_branch", None) or plot_cycle_branch
 
 
 def plot_cycle_branch(branch, ax=None):
@@ -209,6 +244,8 @@ def plot_cycle_branch(branch, ax=None):
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
+    from .cli import add_limits, finite_float
+
     parser.add_argument(
         "--set",
         action="append",
@@ -222,8 +259,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
         help="initial state y,ydot,psi,psidot simulated to reach the hunting cycle",
     )
     parser.add_argument(
-        "--transient", type=float, default=20.0, help="simulated time before [s]"
+        "--transient", type=finite_float, default=20.0, help="simulated time before [s]"
     )
+    add_limits(parser, 1_000_000, 4096, "per integration of the shooting")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -238,7 +276,13 @@ def register(subparsers) -> None:
         "down in speed to the fold of the branch (the lowest speed at which hunting "
         "exists) and report it with the cycle there and the Hopf speed B(V) = 0.",
     )
-    crit.add_argument("--start-speed", type=float, default=50.0, metavar="V")
+    crit.add_argument(
+        "--start-speed",
+        type=float,
+        default=50.0,
+        metavar="V",
+        help="speed where the hunting cycle is first found by simulation [m/s]",
+    )
     crit.add_argument("--no-hopf", action="store_true", help="skip B(V) = 0")
     _common(crit)
     crit.set_defaults(func=_run_critical)
@@ -250,10 +294,36 @@ def register(subparsers) -> None:
         "it toward --to, and report folds, period doublings, Neimark-Sacker, "
         "symmetry-breaking and crossing-sliding bifurcations.",
     )
-    cyc.add_argument("--from", dest="start", type=float, default=50.0, metavar="A")
-    cyc.add_argument("--to", dest="stop", type=float, default=44.0, metavar="B")
-    cyc.add_argument("--max-points", type=int, default=200, metavar="N")
-    cyc.add_argument("--ds-max", type=float, default=0.5, metavar="DS")
+    cyc.add_argument(
+        "--from",
+        dest="start",
+        type=float,
+        default=50.0,
+        metavar="A",
+        help="speed of the first cycle [m/s]",
+    )
+    cyc.add_argument(
+        "--to",
+        dest="stop",
+        type=float,
+        default=44.0,
+        metavar="B",
+        help="continue toward this speed [m/s]",
+    )
+    cyc.add_argument(
+        "--max-points",
+        type=int,
+        default=200,
+        metavar="N",
+        help="most points of the branch",
+    )
+    cyc.add_argument(
+        "--ds-max",
+        type=float,
+        default=0.5,
+        metavar="DS",
+        help="largest continuation step (arclength)",
+    )
     cyc.add_argument("--plot", default=None, metavar="FILE", help="save a figure")
     _common(cyc)
     cyc.set_defaults(func=_run_cycles)

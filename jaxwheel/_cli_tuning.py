@@ -10,40 +10,59 @@ import math
 
 import numpy as np
 
-from .cli import add_common, fail as _fail, make_params
+from .cli import (
+    add_common,
+    CommandError,
+    fail as _fail,
+    make_params,
+    positive_int,
+    prepare_output,
+    save_figure,
+)
 
 
 _OBJECTIVES = ("hopf", "critical", "amplitude", "period", "stick_time", "rms")
 _MAXIMISED = ("hopf", "critical")  # the speeds: higher is safer
 
 
+_SPEEDLESS = ("hopf", "critical")  # objectives that do not depend on params.speed
+
+
 def _objective(args):
+    """The objective, and its parameters (`--speed` in them, not in the objective:
+    an objective built with `speed=` pins it, and its derivative in the speed
+    would be 0)."""
     from ._objectives import objective_by_name
 
-    if args.objective in ("hopf", "critical"):
-        return objective_by_name(args.objective)
-    return objective_by_name(args.objective, speed=args.speed)
+    if args.objective in _SPEEDLESS:
+        if args.speed is not None:
+            raise CommandError(
+                f"--speed is not used by --objective {args.objective} (it finds a "
+                "speed; params.speed is ignored)."
+            )
+        args.speed_default = None
+    return objective_by_name(args.objective), make_params(args)
 
 
 def _run_sensitivity(args) -> int:
     from ._sensitivity import sensitivity
 
-    params = make_params(args)
+    objective, params = _objective(args)
+    plot = prepare_output(args.plot, "--plot", kind="figure")  # before the work
     try:
-        s = sensitivity(_objective(args), params)
-    except (RuntimeError, ValueError) as e:
+        s = sensitivity(objective, params)
+    except RuntimeError as e:
         return _fail("sensitivity", str(e))
     payload = s.as_dict()
-    if args.objective not in ("hopf", "critical"):
-        payload["speed"] = args.speed
-    if args.plot:
+    if args.objective not in _SPEEDLESS:
+        payload["speed"] = float(params.speed)
+    if plot is not None:
         import matplotlib
 
         matplotlib.use("Agg")
         from .plot import plot_sensitivity
 
-        fig = plot_sensitivity(s)
-        fig.savefig(args.plot, dpi=120, bbox_inches="tight")
+        save_figure(plot_sensitivity(s), plot, dpi=120, bbox_inches="tight")
     if args.json:
         print(json.dumps(payload))
     else:
@@ -57,24 +76,28 @@ def _parse_bounds(items, free) -> dict:
         name, sep, rng = item.partition("=")
         lo, sep2, hi = rng.partition(":")
         if not sep or not sep2:
-            raise SystemExit(f"--bounds expects NAME=LO:HI, got {item!r}.")
+            raise CommandError(f"--bounds expects NAME=LO:HI, got {item!r}.")
         try:
             bounds[name.strip()] = (
                 float(lo) if lo.strip() else 0.0,
                 float(hi) if hi.strip() else math.inf,
             )
         except ValueError:
-            raise SystemExit(f"--bounds expects numbers in NAME=LO:HI, got {item!r}.")
+            raise CommandError(
+                f"--bounds expects numbers in NAME=LO:HI, got {item!r}."
+            ) from None
     for name in bounds:
         if name not in free:
-            raise SystemExit(f"--bounds names {name!r}, which is not in --free {free}.")
+            raise CommandError(
+                f"--bounds names {name!r}, which is not in --free {free}."
+            )
     return bounds
 
 
 def _run_tune(args) -> int:
     from ._tune import tune
 
-    params = make_params(args)
+    objective, params = _objective(args)
     free = tuple(args.free)
     bounds = _parse_bounds(args.bounds, free)
     maximize = args.maximize
@@ -82,7 +105,7 @@ def _run_tune(args) -> int:
         maximize = args.objective in _MAXIMISED
     try:
         res = tune(
-            _objective(args),
+            objective,
             params,
             free,
             bounds=bounds,
@@ -91,7 +114,7 @@ def _run_tune(args) -> int:
             max_steps=args.max_steps,
             progress=not args.json,
         )
-    except (RuntimeError, ValueError) as e:
+    except RuntimeError as e:
         return _fail("tune", str(e))
     payload = {"objective": args.objective, **res.as_dict()}
     if args.json:
@@ -118,7 +141,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
         "period, stick_time: of the hunting cycle at --speed; rms: RMS lateral "
         "acceleration over 5-10 s at --speed",
     )
-    # --speed (of the cycle and rms objectives), --set, --json
+    # --speed (of the cycle and rms objectives: the speed in the parameters, so that
+    # d/d(speed) is reported), --set, --json
     add_common(parser, speed_default=50.0)
 
 
@@ -143,7 +167,13 @@ def register(subparsers) -> None:
         "or --minimize says otherwise.",
     )
     _common(tun)
-    tun.add_argument("--free", nargs="+", required=True, metavar="NAME")
+    tun.add_argument(
+        "--free",
+        nargs="+",
+        required=True,
+        metavar="NAME",
+        help="the WheelsetParams fields to optimise over",
+    )
     tun.add_argument(
         "--bounds",
         action="append",
@@ -151,8 +181,28 @@ def register(subparsers) -> None:
         help="bounds of a free parameter (repeatable; HI may be empty for inf)",
     )
     group = tun.add_mutually_exclusive_group()
-    group.add_argument("--maximize", dest="maximize", action="store_true", default=None)
-    group.add_argument("--minimize", dest="maximize", action="store_false")
-    tun.add_argument("--static-at-least-kinetic", action="store_true")
-    tun.add_argument("--max-steps", type=int, default=30)
+    group.add_argument(
+        "--maximize",
+        dest="maximize",
+        action="store_true",
+        default=None,
+        help="maximise [default: for hopf and critical]",
+    )
+    group.add_argument(
+        "--minimize",
+        dest="maximize",
+        action="store_false",
+        help="minimise [default: for amplitude, period, stick_time, rms]",
+    )
+    tun.add_argument(
+        "--static-at-least-kinetic",
+        action="store_true",
+        help="keep static_friction >= kinetic_friction",
+    )
+    tun.add_argument(
+        "--max-steps",
+        type=positive_int,
+        default=30,
+        help="most BFGS steps (not solver steps)",
+    )
     tun.set_defaults(func=_run_tune)

@@ -1,60 +1,148 @@
 """The `jaxwheel` command line.
 
 Subcommands print a human-readable summary, or one JSON object with `--json`.
+
+Exit status, the same for every subcommand: 0 success; 1 a computation failed (a run
+stopped at a step or event limit or diverged, a solve did not converge); 2 a usage
+error (an unknown option, an option the subcommand does not use, two options that
+set the same thing, a bad value, an output path that cannot be written), found
+before any work starts. An error is one line on stderr, `jaxwheel COMMAND: error:
+...`; `--debug` shows the Python traceback instead.
 """
 
 import argparse
+import inspect
 import json
+import os
+import pathlib
+import re
 import sys
+import tempfile
 import time
 
 import numpy as np
 
-from ._params import parse_sets as _parse_sets, WheelsetParams
+from ._params import field_names, parse_sets as _parse_sets, WheelsetParams
+
+
+USAGE = 2  # exit status of a usage error (as argparse's own)
+FAILED = 1  # exit status of a failed computation
+
+
+class CommandError(SystemExit):
+    """An error of a subcommand: [`jaxwheel.cli.main`][] prints `jaxwheel COMMAND:
+    error: MESSAGE` (one line) and exits with `code` (2 a usage error, 1 a failed
+    computation). A `SystemExit`, so a handler called outside `main` still stops
+    with the message."""
+
+    def __init__(self, message: str, code: int = USAGE):
+        super().__init__(message)
+        self.message = message
+        self.code = code
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    # Every option's help ends with its default (unless it has none, or says it).
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (
+            "%(default)" in text
+            or "[default" in text
+            or default is None
+            or default is False
+            or default is argparse.SUPPRESS
+            or not action.option_strings
+        ):
+            return text
+        if isinstance(default, list | tuple):
+            default = " ".join(
+                f"{v:g}" if isinstance(v, float) else str(v) for v in default
+            )
+        elif isinstance(default, float):
+            default = f"{default:g}"
+        shown = str(default).replace("%", "%%") if default != "" else "''"
+        return f"{text} [default: {shown}]"
 
 
 def parse_sets(items: list[str] | None) -> dict[str, float]:
     """Parse `NAME=VALUE` strings into `WheelsetParams.replace` keyword arguments;
-    a bad item ends the command with a message naming it."""
+    a bad item is a usage error naming it."""
     try:
         return _parse_sets(items)
     except ValueError as e:
-        raise SystemExit(str(e)) from None
+        raise CommandError(str(e)) from None
 
 
-def parse_state(text: str) -> np.ndarray:
-    """Parse `a,b,c,d` into a state vector."""
+def parse_state(text: str, option: str = "--x0") -> np.ndarray:
+    """Parse `a,b,c,d` into a state vector (a usage error otherwise)."""
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise SystemExit(f"--x0 expects four numbers a,b,c,d, got {text!r}.") from None
-    if len(values) != 4:
-        raise SystemExit(f"--x0 expects four numbers a,b,c,d, got {text!r}.")
+        raise CommandError(f"{option} expects four numbers a,b,c,d, got {text!r}.")
+    if len(values) != 4 or not np.all(np.isfinite(values)):
+        raise CommandError(
+            f"{option} expects four finite numbers a,b,c,d, got {text!r}."
+        )
     return np.asarray(values)
 
 
+def _set_item(args, name: str) -> str:
+    for item in getattr(args, "set", None) or []:
+        if item.partition("=")[0].strip() == name:
+            return item
+    return f"{name}=..."
+
+
+def refuse_sets(args, names, why: str) -> None:
+    """A usage error if `--set` names any of `names` (fields the subcommand
+    overrides or does not use); `why` ends the message."""
+    for name in names:
+        if name in parse_sets(getattr(args, "set", None)):
+            raise CommandError(f"--set {_set_item(args, name)}: {why}")
+
+
 def make_params(args) -> WheelsetParams:
+    """The parameters from `--set` and the `--speed`/`--conicity` options; an option
+    and a `--set` of the same field is a conflict (a usage error naming both)."""
     changes = parse_sets(getattr(args, "set", None))
-    if getattr(args, "speed", None) is not None:
-        changes["speed"] = args.speed
-    if getattr(args, "conicity", None) is not None:
-        changes["conicity"] = args.conicity
+    for name in ("speed", "conicity"):
+        given = getattr(args, name, None)
+        if given is None:
+            continue
+        if name in changes:
+            raise CommandError(
+                f"--{name} {given:g} and --set {_set_item(args, name)} both set the "
+                f"{name}: give one of them."
+            )
+        changes[name] = given
+    default = getattr(args, "speed_default", None)
+    if "speed" not in changes and default is not None:
+        changes["speed"] = default
     try:
         return WheelsetParams(**changes)
     except ValueError as e:
-        raise SystemExit(str(e)) from None
+        raise CommandError(str(e)) from None
 
 
 def fail(command: str, message: str) -> int:
-    """Print a subcommand's error and return its exit status, 2."""
-    print(f"jaxwheel {command}: error: {message}", file=sys.stderr)
-    return 2
+    """Print a failed computation's error (one line) and return its exit status, 1."""
+    print(f"jaxwheel {command}: error: {_one_line(message)}", file=sys.stderr)
+    return FAILED
 
 
-def add_common(parser, speed_default=None):
-    parser.add_argument(
-        "--speed", type=float, default=speed_default, help="speed V [m/s]"
-    )
+def add_common(parser, speed_default=None, speed=True, speed_help="speed V [m/s]"):
+    """`--speed` (unless `speed` is False), `--set` and `--json`."""
+    if speed:
+        parser.add_argument(
+            "--speed",
+            type=float,
+            default=None,
+            metavar="V",
+            help=speed_help
+            + (f" [default: {speed_default:g}]" if speed_default is not None else ""),
+        )
+        parser.set_defaults(speed_default=speed_default)
     parser.add_argument(
         "--set",
         action="append",
@@ -62,6 +150,194 @@ def add_common(parser, speed_default=None):
         help="set any WheelsetParams field (repeatable), e.g. static_friction=1000",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def add_limits(parser, max_steps: int | None, max_events: int | None, what: str):
+    """`--max-steps` and `--max-events`: the integrator's limits (`what` says of
+    which integration); `None` shows the library's default as that."""
+
+    def shown(v):
+        return "the library's" if v is None else f"{v}"
+
+    parser.add_argument(
+        "--max-steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"most solver steps {what}; a run that reaches it fails (exit 1) "
+        f"[default: {shown(max_steps)}]",
+    )
+    parser.add_argument(
+        "--max-events",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"most mode changes (events) {what}; a run that reaches it fails "
+        f"(exit 1) [default: {shown(max_events)}]",
+    )
+
+
+def limits(args) -> dict:
+    """The `max_steps`/`max_events` keyword arguments the user gave."""
+    return {
+        name: getattr(args, name)
+        for name in ("max_steps", "max_events")
+        if getattr(args, name, None) is not None
+    }
+
+
+def accepted(function, kwargs: dict, command: str) -> dict:
+    """`kwargs`, refusing (usage error) one that `function` does not take."""
+    known = inspect.signature(function).parameters
+    for name in kwargs:
+        if name not in known:
+            raise CommandError(
+                f"--{name.replace('_', '-')} is not supported by this version of "
+                f"{function.__name__} ({command})."
+            )
+    return kwargs
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}")
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------
+# Result codes
+
+
+def result_names() -> dict[int, str]:
+    """`{code: name}` of [`jaxwheel.RESULTS`][]."""
+    from ._solution import RESULTS
+
+    return {int(item._value): name for name, item in RESULTS._name_to_item.items()}
+
+
+def failed_codes(codes) -> np.ndarray:
+    """Mask of the result codes that are failures: not `successful`, and not
+    `max_time_reached` (fewer section points than asked by `t_max`: a stationary
+    orbit, an answer)."""
+    names = result_names()
+    ok = [c for c, n in names.items() if n in ("successful", "max_time_reached")]
+    return ~np.isin(np.asarray(codes), ok)
+
+
+_HINTS = {
+    "max_steps_reached": "raise --max-steps (or loosen --rtol/--atol)",
+    "max_events_reached": "raise --max-events",
+    "dt_min_reached": "the problem is too stiff at this tolerance, or the state "
+    "left the physical range",
+    "nonfinite_state": "the state became NaN or inf",
+}
+
+
+def failure_hint(name: str) -> str:
+    """What to do about a failed run's result `name`."""
+    return _HINTS.get(name, "")
+
+
+# --------------------------------------------------------------------------------
+# Output files: checked before the work, written atomically after it
+
+
+_FIGURE_OPTION = "figure"
+
+
+def prepare_output(path: str | None, option: str, kind: str = "data"):
+    """Check that `path` can be written, before any work: create its missing
+    folders, refuse a folder or an unwritable place (usage errors naming `option`).
+    A figure (`kind="figure"`) must have a format matplotlib writes (no extension:
+    `.png` is appended, as matplotlib does).
+
+    **Returns:** the `pathlib.Path` to write, or `None` for an empty `path`.
+    """
+    if not path:
+        return None
+    p = pathlib.Path(path).expanduser()
+    if kind == _FIGURE_OPTION:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if not p.suffix:
+            p = p.with_name(p.name + ".png")
+        if p.suffix[1:].lower() not in formats:
+            raise CommandError(
+                f"{option} {path}: matplotlib cannot write {p.suffix!r} files; use "
+                f"one of {', '.join('.' + f for f in sorted(formats))}."
+            )
+    if p.is_dir():
+        raise CommandError(f"{option} {path}: is a folder; give a file name.")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CommandError(
+            f"{option} {path}: cannot create the folder {p.parent}: {e.strerror or e}."
+        ) from None
+    try:
+        fd, probe = tempfile.mkstemp(
+            dir=p.parent, prefix=f".{p.name}.", suffix=".probe"
+        )
+    except OSError as e:
+        raise CommandError(
+            f"{option} {path}: cannot write in {p.parent}: {e.strerror or e}."
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+    return p
+
+
+def write_atomic(path: pathlib.Path, write) -> None:
+    """`write(tmp)` to a temporary file next to `path`, then rename it onto `path`
+    (`os.replace`): an interrupted or failing write leaves no partial file and never
+    destroys an older one."""
+    fd, tmp = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix
+    )
+    os.close(fd)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_figure(fig, path: pathlib.Path, **kwargs) -> None:
+    """Save a matplotlib figure atomically (format from the suffix) and close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        write_atomic(
+            path, lambda tmp: fig.savefig(tmp, format=path.suffix[1:], **kwargs)
+        )
+    finally:
+        plt.close(fig)
+
+
+# --------------------------------------------------------------------------------
+# Subcommands
 
 
 def _emit(args, payload: dict, text: str):
@@ -97,6 +373,8 @@ def _cmd_section(args):
 
     params = make_params(args)
     x0 = parse_state(args.x0)
+    if not args.transient >= 0:
+        raise CommandError(f"--transient must be >= 0, got {args.transient:g}.")
     start = time.perf_counter()
     sec = poincare(
         params,
@@ -106,11 +384,15 @@ def _cmd_section(args):
         rtol=args.rtol,
         atol=args.atol,
         throw=False,
+        **limits(args),
     )
     n = int(sec.num_points)
     points = np.asarray(sec.points[:n])
     returns = np.asarray(sec.return_times[:n])
     elapsed = time.perf_counter() - start
+    code = int(sec.result._value)
+    name = result_names()[code]
+    failed = bool(failed_codes(code))
     message = sec.result._enumeration[sec.result]
     payload = {
         "points": points.tolist(),
@@ -118,6 +400,8 @@ def _cmd_section(args):
         "speed": float(params.speed),
         "transient": args.transient,
         "num_points": n,
+        "result": name,
+        "failed": failed,
         "message": message,
     }
     lines = [
@@ -127,9 +411,15 @@ def _cmd_section(args):
     ]
     for point, r in zip(points, returns):
         lines.append(f"  {point[0]: .8e} {point[2]: .8e} {point[3]: .8e} {r: .8f}")
-    if message:
+    if failed:
+        lines.append(
+            f"failed: the run stopped ({name}) at t = {float(sec.t_final):g} s: "
+            f"{failure_hint(name)}"
+        )
+    elif message:
         lines.append(f"note: {message}")
     _emit(args, payload, "\n".join(lines))
+    return FAILED if failed else 0
 
 
 # Throughput of the continuation sweep on this project's reference machine (2-core
@@ -137,14 +427,88 @@ def _cmd_section(args):
 _SIMULATED_SECONDS_PER_WALL_SECOND = 600.0
 
 
+def _round(v: float) -> float:
+    # grid values from linspace: 56.25, not 56.24999999999999
+    return float(f"{float(v):.12g}")
+
+
+def _ic_label(i: int, nic: int) -> str:
+    # the CLI runs x0 and its mirror: lanes 0 and 1
+    if nic == 2:
+        return ("x0", "-x0")[i]
+    return f"x0[{i}]"
+
+
+def _diagram_failures(diag) -> list[dict]:
+    codes = np.asarray(diag.result)
+    names = result_names()
+    values = np.asarray(diag.values)
+    out = []
+    for d, v, i in zip(*np.nonzero(failed_codes(codes))):
+        out.append(
+            {
+                "direction": diag.directions[d],
+                "value": _round(values[v]),
+                "initial_state": _ic_label(int(i), codes.shape[2]),
+                "result": names.get(int(codes[d, v, i]), str(int(codes[d, v, i]))),
+            }
+        )
+    return out
+
+
+def _diagram_segments(diag, k: int) -> list[tuple[float, float, str]]:
+    """`diag.segments(k)`, with a run that failed called failed (and why), whatever
+    the classification says of its points."""
+    kinds = diag.kinds()
+    values = np.asarray(diag.values)
+    codes = np.asarray(diag.result)[k, :, 0]
+    bad = failed_codes(codes)
+    names = result_names()
+    out = []
+    for v in range(values.size):
+        words = kinds[k][v] if kinds else "not classified"
+        if bad[v]:
+            words = f"failed ({names.get(int(codes[v]), int(codes[v]))})"
+        if out and out[-1][2] == words:
+            out[-1] = (out[-1][0], _round(values[v]), words)
+        else:
+            out.append((_round(values[v]), _round(values[v]), words))
+    return out
+
+
 def _cmd_diagram(args):
     from ._diagram import BifurcationDiagram, diagram
 
+    if args.parameter not in field_names():
+        raise CommandError(
+            f"--parameter {args.parameter!r} is not a WheelsetParams field; known: "
+            f"{', '.join(field_names())}."
+        )
+    if args.parameter == "speed" and args.speed is not None:
+        raise CommandError(
+            "--speed is not used by diagram: it sweeps the speed (--from/--to/--num)."
+        )
+    refuse_sets(
+        args,
+        [args.parameter],
+        f"the diagram sweeps {args.parameter} (--from/--to/--num).",
+    )
     params = make_params(args)
-    if args.num < 2 or not args.to > getattr(args, "from"):
-        raise SystemExit("diagram: need --num >= 2 and --to > --from.")
-    values = np.linspace(getattr(args, "from"), args.to, args.num)
+    first, last = getattr(args, "from"), args.to
+    if args.num < 2 or not last > first:
+        raise CommandError("need --num >= 2 and --to > --from.")
+    if not args.transient >= 0:
+        raise CommandError(f"--transient must be >= 0, got {args.transient:g}.")
+    values = np.linspace(first, last, args.num)
     x0 = parse_state(args.x0)
+    extra = accepted(diagram, limits(args), "diagram")
+    # the outputs are checked before the work: a bad path costs nothing
+    data_path = prepare_output(args.data, "--data")
+    if data_path is None:
+        raise CommandError("--data needs a file name (the diagram is always saved).")
+    out_path = prepare_output(args.out, "--out", kind=_FIGURE_OPTION)
+    if out_path is not None and out_path.resolve() == data_path.resolve():
+        raise CommandError(f"--out and --data are the same file, {args.data}.")
     directions = {
         "both": ("up", "down"),
         "up": ("up",),
@@ -178,78 +542,199 @@ def _cmd_diagram(args):
         checkpoint=args.resume,
         progress=not args.quiet,
         exponents=args.exponents,
+        **extra,
     )
-    elapsed = time.perf_counter() - start
-    diag.save(args.data)
-    BifurcationDiagram.load(args.data)  # fail now, not later, if it does not read
-    if args.out:
-        from .plot import plot_diagram
+    computed = time.perf_counter()
+    # the data first: a failing figure must not lose the finished work
+    write_atomic(data_path, diag.save)
+    BifurcationDiagram.load(data_path)  # fail now, not later, if it does not read
+    written = time.perf_counter()
+    figure_error = None
+    if out_path is not None:
+        try:
+            from .plot import plot_diagram
 
-        plot_diagram(diag).savefig(args.out, dpi=150)
+            save_figure(plot_diagram(diag), out_path, dpi=150)
+        except Exception as e:  # the data is safe; report and exit 1 below
+            if args.debug:
+                raise
+            figure_error = f"{type(e).__name__}: {_one_line(str(e))}"
+    drawn = time.perf_counter()
+    failures = _diagram_failures(diag)
+    num_runs = int(np.asarray(diag.result).size)
+    timings = {
+        "compute_s": round(computed - start, 3),
+        "write_data_s": round(written - computed, 3),
+        "write_figure_s": round(drawn - written, 3) if out_path is not None else None,
+        "total_s": round(drawn - start, 3),
+    }
+    files = {
+        "data": str(data_path),
+        "figure": None if out_path is None or figure_error else str(out_path),
+    }
     print(
-        f"wrote {args.data}"
-        + (f" and {args.out}" if args.out else "")
-        + f" in {elapsed:.1f} s",
+        f"wrote {data_path}"
+        + (f" and {out_path}" if files["figure"] else "")
+        + f" in {computed - start:.1f} s",
         file=sys.stderr,
     )
-    for k, direction in enumerate(diag.directions):
-        print(f"attractors, sweep {direction} (from x0):")
-        for first, last, words in diag.segments(k):
-            span = f"{first:g}" if first == last else f"{first:g} to {last:g}"
-            print(f"  {span}: {words}")
+    segments = {d: _diagram_segments(diag, k) for k, d in enumerate(diag.directions)}
+    if args.json:
+        payload = {
+            "parameter": args.parameter,
+            "values": {"from": _round(first), "to": _round(last), "num": args.num},
+            "directions": list(diag.directions),
+            "files": files,
+            "segments": {
+                d: [{"from": a, "to": b, "attractor": w} for a, b, w in segs]
+                for d, segs in segments.items()
+            },
+            "num_runs": num_runs,
+            "num_failed": len(failures),
+            "failed_runs": failures,
+            "figure_error": figure_error,
+            "timings": timings,
+        }
+        print(json.dumps(payload))
+    else:
+        for direction, segs in segments.items():
+            print(f"attractors, sweep {direction} (from x0):")
+            for a, b, words in segs:
+                span = f"{a:g}" if a == b else f"{a:g} to {b:g}"
+                print(f"  {span}: {words}")
+        if failures:
+            print(f"failed runs: {len(failures)} of {num_runs}:")
+            for f in failures[:20]:
+                print(
+                    f"  {f['direction']} from {f['initial_state']} at "
+                    f"{args.parameter} = {f['value']:g}: {f['result']}"
+                )
+            if len(failures) > 20:
+                print(f"  ... and {len(failures) - 20} more (see {data_path})")
+            hints = sorted({failure_hint(f["result"]) for f in failures} - {""})
+            print("  " + "; ".join(hints) if hints else "")
+    if figure_error:
+        print(
+            f"jaxwheel diagram: error: writing the figure {out_path} failed "
+            f"({figure_error}); the data is in {data_path}.",
+            file=sys.stderr,
+        )
+        return FAILED
+    if failures and not args.allow_failed:
+        print(
+            f"jaxwheel diagram: error: {len(failures)} of {num_runs} runs failed "
+            "(listed above); --allow-failed accepts them.",
+            file=sys.stderr,
+        )
+        return FAILED
+    return 0
+
+
+def _add_tolerances(p, default=1e-7):
+    p.add_argument(
+        "--rtol", type=float, default=default, help="relative tolerance of the solver"
+    )
+    p.add_argument(
+        "--atol", type=float, default=default, help="absolute tolerance of the solver"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `jaxwheel` argument parser, every subcommand registered.
+
+    **Returns:** an `argparse.ArgumentParser`; `parse_args` gives a namespace whose
+    `func(args)` runs the subcommand.
+    """
     parser = argparse.ArgumentParser(
         prog="jaxwheel",
-        description="Nonsmooth railway wheelset dynamics (Zhang, True & Dai 2018).",
+        description="Nonsmooth railway wheelset dynamics (Zhang, True & Dai 2018). "
+        "Exit status: 0 success, 1 a failed computation (e.g. a run stopped at a step "
+        "limit), 2 a usage error.",
+        formatter_class=_HelpFormatter,
+    )
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the Python traceback of an error (default: one line)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("equilibria", help="boundary equilibria and the stuck set")
-    add_common(p)
+    add_common(p, speed=False)  # they do not depend on the speed
     p.set_defaults(func=_cmd_equilibria)
 
     p = sub.add_parser("section", help="Poincare section points {ydot=0, y>=0}")
     add_common(p, speed_default=50.0)
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
-    p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
-    p.add_argument("--points", type=int, default=10, help="number of points")
-    p.add_argument("--rtol", type=float, default=1e-7)
-    p.add_argument("--atol", type=float, default=1e-7)
+    p.add_argument(
+        "--transient", type=finite_float, default=100.0, help="time before [s]"
+    )
+    p.add_argument("--points", type=positive_int, default=10, help="number of points")
+    _add_tolerances(p)
+    add_limits(p, 10_000_000, 10_000_000, "of the run")
     p.set_defaults(func=_cmd_section)
 
     p = sub.add_parser(
         "diagram", help="bifurcation diagram: section points over a speed sweep"
     )
-    add_common(p)
-    p.add_argument("--from", type=float, default=35.0, help="first value [35]")
-    p.add_argument("--to", type=float, default=65.0, help="last value [65]")
-    p.add_argument("--num", type=int, default=241, help="number of values [241]")
-    p.add_argument(
-        "--parameter", default="speed", help="swept WheelsetParams field [speed]"
+    add_common(
+        p,
+        speed_help="speed V [m/s] when --parameter is another field (an error when "
+        "the speed is swept) [default: WheelsetParams' 50]",
     )
-    p.add_argument("--transient", type=float, default=20.0, help="per value [s]")
-    p.add_argument("--samples", type=int, default=40, help="section points per value")
     p.add_argument(
-        "--direction", choices=("both", "up", "down", "independent"), default="both"
+        "--from", type=finite_float, default=35.0, help="first value of the sweep"
+    )
+    p.add_argument(
+        "--to", type=finite_float, default=65.0, help="last value of the sweep"
+    )
+    p.add_argument("--num", type=int, default=241, help="number of values")
+    p.add_argument("--parameter", default="speed", help="swept WheelsetParams field")
+    p.add_argument("--transient", type=finite_float, default=20.0, help="per value [s]")
+    p.add_argument(
+        "--samples", type=positive_int, default=40, help="section points per value"
+    )
+    p.add_argument(
+        "--direction",
+        choices=("both", "up", "down", "independent"),
+        default="both",
+        help="continuation sweeps up and/or down (each value starts from the last "
+        "state), or every value from --x0",
     )
     p.add_argument("--x0", default="0.01,0,0,0", help="initial state y,ydot,psi,psidot")
-    p.add_argument("--out", default="diagram.png", help="figure file ['' for none]")
+    p.add_argument("--out", default="diagram.png", help="figure file ('' for none)")
     p.add_argument("--data", default="diagram.nc", help="netCDF output file")
     p.add_argument("--resume", default=None, help="checkpoint directory (resumable)")
-    p.add_argument("--rtol", type=float, default=1e-7)
-    p.add_argument("--atol", type=float, default=1e-7)
+    _add_tolerances(p)
+    add_limits(p, 10_000_000, 10_000_000, "of each run")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--exponents",
         action="store_true",
         help="largest Lyapunov exponent of the aperiodic runs (tells chaos from tori)",
     )
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even if some runs failed (stopped at a step or event limit, or "
+        "diverged); they are still listed",
+    )
     p.set_defaults(func=_cmd_diagram)
 
     for register in _extra_commands():
         register(sub)
+    seen = set()
+    for subparser in sub.choices.values():
+        if id(subparser) in seen:  # an alias
+            continue
+        seen.add(id(subparser))
+        subparser.formatter_class = _HelpFormatter
+        subparser.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,  # keep the top-level one's value when absent
+            help="show the Python traceback of an error (default: one line)",
+        )
     return parser
 
 
@@ -264,10 +749,58 @@ def _extra_commands():
     ]
 
 
+def _one_line(message: str) -> str:
+    # equinox's runtime errors wrap the message in a page of debugging advice
+    found = re.search(r"EquinoxRuntimeError: (.+)", message)
+    if found:
+        message = found.group(1)
+    return " ".join(message.split())
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the `jaxwheel` command line.
+
+    **Arguments:**
+
+    - `argv`: the arguments (default: `sys.argv[1:]`).
+
+    **Returns:** 0 on success; otherwise raises `SystemExit` with the exit status (1
+    a failed computation, 2 a usage error), after one line `jaxwheel COMMAND: error:
+    ...` on stderr (the traceback with `--debug`).
+    """
     args = build_parser().parse_args(argv)
-    return args.func(args) or 0
+    prog = f"jaxwheel {args.command}"
+    try:
+        code = args.func(args) or 0
+    except CommandError as e:
+        if args.debug:
+            raise
+        print(f"{prog}: error: {_one_line(e.message)}", file=sys.stderr)
+        raise SystemExit(e.code) from None
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"{prog}: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    except Exception as e:
+        if args.debug:
+            raise
+        # a ValueError is the library refusing an input: a usage error
+        code = USAGE if isinstance(e, ValueError) else FAILED
+        print(
+            f"{prog}: error: {type(e).__name__}: {_one_line(str(e))} "
+            "(--debug shows the traceback)",
+            file=sys.stderr,
+        )
+        raise SystemExit(code) from None
+    if code:
+        raise SystemExit(code)
+    return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # `python -m jaxwheel.cli` runs this file as `__main__`; the subcommand modules
+    # import `jaxwheel.cli`, so run that one (one CommandError class, not two)
+    from jaxwheel.cli import main as _main
+
+    raise SystemExit(_main())
