@@ -189,6 +189,8 @@ def limits(args) -> dict:
 def accepted(function, kwargs: dict, command: str) -> dict:
     """`kwargs`, refusing (usage error) one that `function` does not take."""
     known = inspect.signature(function).parameters
+    if any(p.kind == p.VAR_KEYWORD for p in known.values()):
+        return kwargs
     for name in kwargs:
         if name not in known:
             raise CommandError(
@@ -272,6 +274,8 @@ def prepare_output(path: str | None, option: str, kind: str = "data"):
     if not path:
         return None
     p = pathlib.Path(path).expanduser()
+    if p.is_dir():
+        raise CommandError(f"{option} {path}: is a folder; give a file name.")
     if kind == _FIGURE_OPTION:
         from matplotlib.backend_bases import FigureCanvasBase
 
@@ -283,8 +287,8 @@ def prepare_output(path: str | None, option: str, kind: str = "data"):
                 f"{option} {path}: matplotlib cannot write {p.suffix!r} files; use "
                 f"one of {', '.join('.' + f for f in sorted(formats))}."
             )
-    if p.is_dir():
-        raise CommandError(f"{option} {path}: is a folder; give a file name.")
+        if p.is_dir():
+            raise CommandError(f"{option} {path}: is a folder; give a file name.")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -556,7 +560,7 @@ def _cmd_diagram(args):
 
             save_figure(plot_diagram(diag), out_path, dpi=150)
         except Exception as e:  # the data is safe; report and exit 1 below
-            if args.debug:
+            if getattr(args, "debug", False):
                 raise
             figure_error = f"{type(e).__name__}: {_one_line(str(e))}"
     drawn = time.perf_counter()
@@ -768,7 +772,17 @@ def main(argv: list[str] | None = None) -> int:
     a failed computation, 2 a usage error), after one line `jaxwheel COMMAND: error:
     ...` on stderr (the traceback with `--debug`).
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        # from the subcommand's parser: its usage, and its name in the message
+        (action,) = [
+            a for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+        ]
+        action.choices[args.command].error(
+            f"unrecognized arguments: {' '.join(unknown)} (not an option of "
+            f"{args.command}; see jaxwheel {args.command} --help)"
+        )
     prog = f"jaxwheel {args.command}"
     try:
         code = args.func(args) or 0
