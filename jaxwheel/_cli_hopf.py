@@ -20,7 +20,7 @@ from ._hopf import (
     sign_changes,
 )
 from ._lyapunov_coefficient import criticality
-from ._params import WheelsetParams
+from ._params import parse_sets as parse_sets, WheelsetParams  # (tests import it here)
 from .cli import (
     CommandError,
     FAILED,
