@@ -676,6 +676,8 @@ def classify_attractor(
     confidence: float = 3.0,
     solver: EventDrivenSolver = EventDrivenSolver(),
     refine: bool = True,
+    max_steps: int = 10_000_000,
+    max_events: int = 10_000_000,
 ) -> Classification:
     r"""Classify the attractor the wheelset reaches from `x0`.
 
@@ -713,6 +715,8 @@ def classify_attractor(
     - `solver`: the [`jaxwheel.EventDrivenSolver`][] of every integration.
     - `refine`: decide clustered undecided runs by shooting (above); needs
         [`jaxwheel.WheelsetParams`][] or an unbatched system.
+    - `max_steps`, `max_events`: limits of the section run (as in
+        [`jaxwheel.poincare`][]).
 
     **Returns:** a [`jaxwheel.Classification`][] with the batch shape of `x0` and the
     parameters broadcast.
@@ -743,6 +747,8 @@ def classify_attractor(
         rtol=rtol,
         atol=atol,
         solver=solver,
+        max_steps=max_steps,
+        max_events=max_events,
         throw=False,
     )
     options = wheelset_thresholds(rtol, atol, amplitude_tol, zero_tol, confidence)
