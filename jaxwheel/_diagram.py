@@ -528,6 +528,7 @@ def _section_run(base, parameter, values, x, run: _Run):
         section=None,
         max_steps=run.max_steps,
         max_events=run.max_events,
+        throw=False,
     )
     shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
     return tuple(
