@@ -41,6 +41,7 @@ from ._custom_types import Array, ArrayLike, Float, Int
 from ._integrate import EventDrivenSolver
 from ._params import WheelsetParams
 from ._poincare import poincare
+from ._repr import pretty_repr
 from ._system import AbstractFilippovSystem
 
 
@@ -92,6 +93,7 @@ class Symmetry(enum.IntEnum):
     ASYMMETRIC = 2
 
 
+@pretty_repr(codes={"kind": AttractorKind, "symmetry": Symmetry}, words="describe")
 class Classification(eqx.Module):
     r"""Result of [`jaxwheel.classify_points`][] and [`jaxwheel.classify_attractor`][].
 

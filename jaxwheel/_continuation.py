@@ -18,6 +18,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int, PyTree
 
+from ._repr import pretty_repr
+
 
 Field = Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]]
 """A vector field `f(x, params) -> dx/dt` with `x` a 1-D array."""
@@ -71,6 +73,7 @@ def _as_float(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
+@pretty_repr
 class AbstractContinuationAlgorithm(eqx.Module):
     """Base class of the continuation algorithms (the method, not the run options,
     which are arguments of [`jaxwheel.continuation`][]). The one implementation is
@@ -158,6 +161,7 @@ class PseudoArclength(AbstractContinuationAlgorithm):
             raise ValueError("PseudoArclength needs grow >= 1 and 0 < shrink < 1.")
 
 
+@pretty_repr(codes={"special_kind": SpecialPoint})
 class Branch(eqx.Module):
     r"""A branch of equilibria, with fixed shapes.
 

@@ -46,6 +46,7 @@ from ._periodic import (
     Shooting,
     ShootingResult,
 )
+from ._repr import pretty_repr
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched
@@ -55,6 +56,7 @@ def _speed(p):
     return p.speed
 
 
+@pretty_repr
 class CriticalSpeed(eqx.Module):
     r"""Result of [`jaxwheel.critical_speed`][].
 

@@ -42,6 +42,7 @@ from ._integrate import EventDrivenSolver
 from ._lyapunov import lyapunov_spectrum
 from ._params import field_names, WheelsetParams
 from ._poincare import poincare
+from ._repr import pretty_repr
 from ._solution import RESULTS
 
 
@@ -49,6 +50,7 @@ _DIRECTIONS = ("up", "down", "independent")
 _NUM_OUTPUTS = 5  # points, counts, final states, result codes, final times
 
 
+@pretty_repr(codes={"result": RESULTS})
 class BifurcationDiagram(eqx.Module):
     r"""Section points of a brute-force bifurcation diagram.
 

@@ -30,6 +30,7 @@ from ._continuation import lens_mask, set_by_mask
 from ._lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficient
 from ._model import mode_field
 from ._params import check_params, WheelsetParams
+from ._repr import pretty_repr
 
 
 _NUM_SEARCH = 64  # grid points of the sign-change search for the Newton guess
@@ -193,6 +194,7 @@ def boundary_hopf_function(params: WheelsetParams) -> Float[Array, ""]:
     return _critical_ratio(jac_plus) + _critical_ratio(jac_minus)
 
 
+@pretty_repr
 class BoundaryHopf(eqx.Module):
     r"""The nonsmooth Hopf point $B = 0$ of the wheelset.
 
@@ -225,6 +227,7 @@ class BoundaryHopf(eqx.Module):
     result: HopfResult
 
 
+@pretty_repr
 class HopfPoint(eqx.Module):
     r"""A Hopf point of a smooth field.
 
@@ -626,6 +629,7 @@ def boundary_lyapunov_coefficient(
     return _boundary_lyapunov_coefficient(params, jnp.asarray(float(side)))
 
 
+@pretty_repr
 class HopfSweep(eqx.Module):
     r"""Nonsmooth Hopf point and its $l_1$ along a second parameter.
 

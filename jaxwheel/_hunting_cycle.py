@@ -32,6 +32,7 @@ from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._params import check_params, WheelsetParams
 from ._periodic import run_lane, Shooting
 from ._poincare import _run_section, section_state
+from ._repr import pretty_repr
 from ._system import start_mode, WheelsetSystem
 
 
@@ -40,6 +41,7 @@ _MARGIN = 1e-6  # relative arrival margin below which the event sequence may cha
 _CONDITION = 1e-6  # smallest singular value of DP - I below which we call it a fold
 
 
+@pretty_repr
 class HuntingCycle(eqx.Module):
     r"""Result of [`jaxwheel.hunting_cycle`][] (leading `*batch` axes under `vmap`).
 

@@ -41,10 +41,12 @@ import numpy as np
 from ._coefficients import Coefficients
 from ._elementary import inverse_root
 from ._params import WheelsetParams
+from ._repr import pretty_repr
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 
 
+@pretty_repr
 class EventDrivenSolver(eqx.Module):
     r"""The algorithm: a diffrax Runge-Kutta method inside each mode, an ode45-style
     controller, and event location on the dense output.
@@ -97,6 +99,7 @@ class EventDrivenSolver(eqx.Module):
             raise ValueError(f"dtmax must be None or finite and > 0, got {self.dtmax}.")
 
 
+@pretty_repr
 class GeneralSection(eqx.Module):
     r"""A linear Poincare section $h(x) = c\cdot x - d = 0$ crossed in `direction`
     (+1: $h$ increasing, -1: decreasing, 0: both). Recording it does not change the

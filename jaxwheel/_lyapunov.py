@@ -41,6 +41,7 @@ import numpy as np
 from ._custom_types import Array, ArrayLike, Bool, Float
 from ._integrate import EventDrivenSolver
 from ._params import WheelsetParams
+from ._repr import pretty_repr
 from ._simulate import as_results, broadcast_inputs, maybe_throw, simulate
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
@@ -60,6 +61,7 @@ _NONFINITE = RESULTS.nonfinite_state._value
 _WHEELSET_MAX_STEP = 2e-3
 
 
+@pretty_repr
 class LyapunovSpectrum(eqx.Module):
     r"""Result of the QR method ([`jaxwheel.lyapunov_spectrum`][],
     [`jaxwheel.flow_lyapunov_spectrum`][]).
@@ -104,6 +106,7 @@ class LyapunovSpectrum(eqx.Module):
     resolution: float = eqx.field(static=True)
 
 
+@pretty_repr
 class LargestExponent(eqx.Module):
     r"""Result of the two-orbit method ([`jaxwheel.largest_lyapunov_exponent`][],
     [`jaxwheel.flow_largest_exponent`][]).
@@ -500,6 +503,7 @@ def flow_largest_exponent(
     return out
 
 
+@pretty_repr
 class FilippovFlow(eqx.Module):
     r"""The flow map $\varphi(x, \Delta t)$ of a Filippov system through
     [`jaxwheel.simulate`][], in the form the generic Lyapunov functions take.

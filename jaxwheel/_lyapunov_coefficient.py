@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, PyTree
 
+from ._repr import pretty_repr
+
 
 def _second_derivative(g, x, u, v):
     # B(u, v) = d^2/ds dt g(x + s u + t v) at 0, by nested forward mode.
@@ -32,6 +34,7 @@ def _complex_multilinear(form, x, *vectors):
     return jnp.tensordot(coeffs, values, axes=1)
 
 
+@pretty_repr
 class LyapunovCoefficient(eqx.Module):
     r"""First Lyapunov coefficient of a Hopf point and the eigenvectors it was
     computed with.

@@ -22,9 +22,11 @@ from ._hopf import boundary_hopf, HopfResult
 from ._hunting_cycle import hunting_cycle
 from ._params import WheelsetParams
 from ._periodic import Shooting
+from ._repr import pretty_repr
 from ._response import Quantity, rms_response
 
 
+@pretty_repr
 class AbstractObjective(eqx.Module):
     """A scalar function $J(p)$ of the wheelset parameters, for
     [`jaxwheel.sensitivity`][] and [`jaxwheel.tune`][].

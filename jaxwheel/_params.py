@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, ScalarLike
+from ._repr import pretty_repr
 
 
 def _as_float(x):
@@ -41,6 +42,7 @@ def _concrete(x):
         return None
 
 
+@pretty_repr
 class WheelsetParams(eqx.Module):
     r"""Physical parameters of the wheelset and its suspension, plus the speed.
 

@@ -61,6 +61,7 @@ from ._coefficients import Coefficients
 from ._integrate import _Options, EventDrivenSolver, run_lanes
 from ._params import check_params, WheelsetParams
 from ._poincare import section_state
+from ._repr import pretty_repr
 from ._simulate import broadcast_inputs
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from ._user_warning import warn_user
@@ -287,6 +288,7 @@ class ShootingResult(eqx.Enumeration):
     )
 
 
+@pretty_repr
 class Shooting(eqx.Module):
     r"""Shooting by Newton's method on $F(z) = P^k(z) - z$.
 
@@ -381,6 +383,7 @@ class _MapEval:
         self.events = np.nonzero(inside)[0]
 
 
+@pretty_repr
 class PeriodicOrbit(eqx.Module):
     r"""A periodic orbit of the wheelset and its Floquet multipliers.
 
@@ -802,6 +805,7 @@ class CycleStop(eqx.Enumeration):
     )
 
 
+@pretty_repr
 class CycleContinuation(eqx.Module):
     r"""Pseudo-arclength continuation of the fixed point $F(z, \mu) = P^k(z;\mu) - z$.
 
@@ -875,6 +879,7 @@ class CycleContinuation(eqx.Module):
             raise ValueError("CycleContinuation needs grow >= 1 and 0 < shrink < 1.")
 
 
+@pretty_repr(codes={"kind": CycleBifurcation})
 class CycleSpecialPoint(eqx.Module):
     r"""A located special point of a branch of cycles.
 
@@ -898,6 +903,7 @@ class CycleSpecialPoint(eqx.Module):
         return bifurcation_name(self.kind)
 
 
+@pretty_repr
 class CycleBranch(eqx.Module):
     r"""A branch of cycles: one entry per accepted point, in order.
 

@@ -29,7 +29,9 @@ from ._coefficients import Coefficients
 from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._integrate import _Options, EventDrivenSolver, run_lanes
 from ._params import check_params, WheelsetParams
+from ._repr import pretty_repr
 from ._simulate import _check_positive_int, _check_state, _check_tolerances
+from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 
 
@@ -77,6 +79,7 @@ class _Accumulating(AbstractFilippovSystem):
         return new, kind, self._with_cost(x[:4], f)
 
 
+@pretty_repr(codes={"result": RESULTS})
 class Response(eqx.Module):
     r"""Result of [`jaxwheel.rms_response`][] (leading `*batch` axes under `vmap`).
 

@@ -18,8 +18,10 @@ import numpy as np
 from ._custom_types import Array, Bool, Float
 from ._objectives import AbstractObjective
 from ._params import check_params, field_names, WheelsetParams
+from ._repr import pretty_repr
 
 
+@pretty_repr
 class Sensitivity(eqx.Module):
     r"""Result of [`jaxwheel.sensitivity`][] (leading `*batch` axes for a batch of
     parameter sets).

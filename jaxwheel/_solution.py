@@ -3,6 +3,8 @@
 import equinox as eqx
 
 from ._custom_types import Array, Float, Int
+from ._model import Mode, SigmaKind
+from ._repr import pretty_repr
 
 
 class RESULTS(eqx.Enumeration):
@@ -19,7 +21,7 @@ class RESULTS(eqx.Enumeration):
     ```
     """
 
-    successful = ""
+    successful = "successful"
     max_steps_reached = (
         "The maximum number of solver steps was reached: raise `max_steps` (or loosen "
         "the tolerances)."
@@ -38,6 +40,7 @@ class RESULTS(eqx.Enumeration):
     )
 
 
+@pretty_repr
 class Stats(eqx.Module):
     """Step counts of a run (per lane): `Trajectory.stats`, `Section.stats`.
 
@@ -58,6 +61,7 @@ class Stats(eqx.Module):
     num_events: Int[Array, "*batch"]
 
 
+@pretty_repr(codes={"mode_final": Mode, "event_kinds": SigmaKind, "event_modes": Mode})
 class Trajectory(eqx.Module):
     r"""Result of [`jaxwheel.simulate`][].
 
@@ -102,6 +106,7 @@ class Trajectory(eqx.Module):
     result: RESULTS
 
 
+@pretty_repr(codes={"mode_final": Mode})
 class Section(eqx.Module):
     r"""Result of [`jaxwheel.poincare`][]: successive crossings of a Poincare section.
 

@@ -21,12 +21,14 @@ from ._equilibria import boundary_equilibria
 from ._hopf import _jacobians_at, _sorted_eigenvalues
 from ._model import mode_field
 from ._params import WheelsetParams
+from ._repr import pretty_repr
 
 
 def _speed(p):
     return p.speed
 
 
+@pretty_repr
 class StationarySet(eqx.Module):
     r"""The stuck stationary set and its two boundary equilibria.
 

@@ -19,8 +19,10 @@ import jax.numpy as jnp
 from ._coefficients import Coefficients
 from ._contact import creep_forces_parts
 from ._model import mode_field_parts, SigmaKind
+from ._repr import pretty_repr
 
 
+@pretty_repr
 class AbstractFilippovSystem(eqx.Module):
     r"""A dry-friction Filippov system on four state components.
 

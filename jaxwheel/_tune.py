@@ -29,8 +29,10 @@ from tqdm.auto import tqdm
 from ._custom_types import Array, Bool, Float, Int
 from ._objectives import AbstractObjective
 from ._params import check_params, field_names, WheelsetParams
+from ._repr import pretty_repr
 
 
+@pretty_repr
 class TuneResult(eqx.Module):
     r"""Result of [`jaxwheel.tune`][].
 
