@@ -177,6 +177,28 @@ def _start_scale(problem, u):
     return value, jnp.where(jnp.isfinite(norm) & (norm > 0), norm, 1.0)
 
 
+@eqx.filter_jit
+def _init_batch(solver, problem, u, scale):
+    return jax.vmap(lambda uu, c: _init(solver, problem, uu, c))(u, scale)
+
+
+@eqx.filter_jit
+def _step_batch(solver, problem, u, state, scale):
+    return jax.vmap(lambda uu, ss, c: _step(solver, problem, uu, ss, c))(
+        u, state, scale
+    )
+
+
+@eqx.filter_jit
+def _value_batch(problem, u):
+    return jax.vmap(lambda uu: problem(uu, 1.0))(u)
+
+
+@eqx.filter_jit
+def _scale_batch(problem, u):
+    return jax.vmap(lambda uu: _start_scale(problem, uu))(u)
+
+
 def tune(
     objective: AbstractObjective,
     params: WheelsetParams,
@@ -264,12 +286,23 @@ def tune(
     u = transform.to_free(jnp.asarray(points))
 
     if objective.jittable:
-        init = eqx.filter_jit(jax.vmap(lambda uu, c: _init(solver, problem, uu, c)))
-        step = eqx.filter_jit(
-            jax.vmap(lambda uu, ss, c: _step(solver, problem, uu, ss, c))
-        )
-        value_at = eqx.filter_jit(jax.vmap(lambda uu: problem(uu, 1.0)))
-        scale_at = eqx.filter_jit(jax.vmap(lambda uu: _start_scale(problem, uu)))
+        # module-level compiled functions taking the problem as an argument: its
+        # arrays (the parameters, the bounds) are traced, so a second call with new
+        # values reuses the compiled kernels (a closure would be a new function,
+        # with the values baked in, on every call)
+
+        def init(uu, c):
+            return _init_batch(solver, problem, uu, c)
+
+        def step(uu, ss, c):
+            return _step_batch(solver, problem, uu, ss, c)
+
+        def value_at(uu):
+            return _value_batch(problem, uu)
+
+        def scale_at(uu):
+            return _scale_batch(problem, uu)
+
     else:
 
         def batched(fn):
@@ -319,8 +352,10 @@ def tune(
         free=free,
         optimum=jnp.asarray([float(getattr(best_params, n)) for n in free]),
         maximize=bool(maximize),
-        history_values=jnp.asarray(np.stack(values, axis=1)),
-        history_points=jnp.asarray(np.stack(pts, axis=1)),
+        # device_put, not jnp.asarray: the shape varies with the steps taken, and
+        # jnp.asarray compiles a conversion per shape
+        history_values=jax.device_put(np.stack(values, axis=1)),
+        history_points=jax.device_put(np.stack(pts, axis=1)),
         start_values=jnp.asarray(final),
         start_optima=jnp.asarray(optimum),
         best_start=jnp.asarray(best),

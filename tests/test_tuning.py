@@ -296,16 +296,55 @@ def test_tune_rejects_bad_input():
 
 
 def test_static_at_least_kinetic():
+    # J = ((K_s - 8e5)/1e5)^2 + ((F_s - 1500)/1e3)^2 + 1 with K_s = 1e6 fixed: the
+    # free optimum is F_s = 1500 (J = 4 + 0 + 1 = 5); with F_s >= F_k = 1800
+    # imposed it is F_s = F_k, J = 4 + 0.09 + 1 = 5.09 (closed form). The start,
+    # 1900 N (J = 5.16), is neither, so tune must move onto the constraint.
+    start = jw.WheelsetParams(kinetic_friction=1800.0, static_friction=1900.0)
+    kwargs = dict(bounds={"static_friction": (1000.0, 3000.0)}, progress=False)
     res = jw.tune(
-        _Quadratic(),
-        jw.WheelsetParams(kinetic_friction=1800.0, static_friction=1900.0),
-        ["static_friction"],
-        bounds={"static_friction": (1000.0, 3000.0)},
-        static_at_least_kinetic=True,
-        progress=False,
+        _Quadratic(), start, ["static_friction"], static_at_least_kinetic=True, **kwargs
     )
-    # unconstrained optimum 1500 < F_k = 1800: the constraint holds it at F_k
-    assert float(res.params.static_friction) >= 1800.0
+    assert float(res.params.static_friction) == pytest.approx(1800.0, abs=1e-9)
+    assert float(res.value) == pytest.approx(5.09, abs=1e-12)
+    assert float(res.initial_value) == pytest.approx(5.16, abs=1e-12)
+    # every evaluated parameter set obeys the constraint: no value below J(F_k)
+    values = np.asarray(res.history_values)
+    assert np.nanmin(values) >= 5.09 - 1e-12
+    # without the constraint the same start goes to the free optimum (BFGS rtol 1e-8)
+    free = jw.tune(_Quadratic(), start, ["static_friction"], **kwargs)
+    assert float(free.params.static_friction) == pytest.approx(1500.0, rel=1e-6)
+    assert float(free.value) == pytest.approx(5.0, abs=1e-10)
+
+
+def test_second_tune_call_does_not_compile():
+    # the compiled BFGS kernels are module-level functions of the problem: a second
+    # call with a new start (and new fixed parameters) only runs them. Counted as
+    # lowerings to MLIR, which every in-memory compilation-cache miss does (a
+    # persistent-cache hit too), whatever the compilation cache on disk holds.
+    bounds = {"static_friction": (1000.0, 3000.0)}
+    free = ["static_friction"]
+    jw.tune(_Quadratic(), jw.WheelsetParams(), free, bounds=bounds, progress=False)
+    lowered = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(kwargs.get("fun_name", "?"))
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        res = jw.tune(
+            _Quadratic(),
+            jw.WheelsetParams(static_friction=2500.0, spring_stiffness=9e5),
+            free,
+            bounds=bounds,
+            progress=False,
+        )
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert lowered == []
+    # it did run: the free optimum of the quadratic (BFGS rtol 1e-8)
+    assert float(res.params.static_friction) == pytest.approx(1500.0, rel=1e-6)
 
 
 def test_cli_sensitivity_and_tune_json(capsys, tmp_path):
