@@ -21,7 +21,7 @@ class RESULTS(eqx.Enumeration):
     ```
     """
 
-    successful = "successful"
+    successful = ""
     max_steps_reached = (
         "The maximum number of solver steps was reached: raise `max_steps` (or loosen "
         "the tolerances)."

@@ -81,9 +81,9 @@ def _section(points, codes):
 
 
 def test_results_enum_prints_names():
-    # successful prints a word, not `RESULTS<>`
-    assert "successful" in repr(jw.RESULTS.successful)
-    assert "successful" in str(jw.RESULTS.successful)
+    # by name, not by message (the successful one's is empty: `RESULTS<>`)
+    assert pformat(jw.RESULTS.successful) == "RESULTS.successful"
+    assert pformat(jw.RESULTS.max_steps_reached) == "RESULTS.max_steps_reached"
     sec = _section(jnp.ones((5, 2, 4)), RESULT_CODES)
     text = pformat(sec, width=1000)  # one line per field
     names = list(jw.RESULTS._name_to_item)
