@@ -223,18 +223,40 @@ def test_interrupted_sweep_resumes(small_diagram, tmp_path, monkeypatch):
 
 def test_sharded_sweep_equals_unsharded(small_diagram, tmp_path):
     # Two host devices (XLA_FLAGS must be set before jax starts: a subprocess); the
-    # lanes are split across them by a 1-D mesh.
+    # lanes are split across them by a 1-D mesh. The compiled sweep's outputs are
+    # recorded in the subprocess: each must be spread over both devices, each device
+    # holding half of the lanes (2 directions x 2 initial states = 4 lanes).
     out = tmp_path / "sharded.npy"
     code = (
-        "import jax, numpy as np, jaxwheel as jw\n"
+        "import json, jax, numpy as np, jaxwheel as jw, jaxwheel._diagram as D\n"
         "assert len(jax.devices()) == 2\n"
+        "seen, inner = [], D._sweep_chunk\n"
+        "def spy(*args):\n"
+        "    res = inner(*args)\n"
+        "    for a in res:\n"
+        "        seen.append(sorted((s.device.id, s.index[1].start, s.index[1].stop)"
+        " for s in a.addressable_shards))\n"
+        "    return res\n"
+        "D._sweep_chunk = spy\n"
         "d = jw.diagram(jw.WheelsetParams(), [40.0, 50.0], chunk_size=1,"
         " transient=30.0, samples=4, rtol=1e-10, atol=1e-10, progress=False)\n"
-        "assert len(d.points.sharding.device_set) >= 1\n"
         f"np.save({str(out)!r}, np.asarray(d.points))\n"
+        "print(json.dumps(seen))\n"
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
+    run = subprocess.run(
+        [sys.executable, "-c", code],
+        check=True,
+        env=env,
+        timeout=600,
+        capture_output=True,
+        text=True,
+    )
+    shards = json.loads(run.stdout.strip().splitlines()[-1])
+    # two chunks (one per speed) x five outputs, each in two halves of the lanes
+    assert len(shards) == 2 * diagram_module._NUM_OUTPUTS
+    for placement in shards:
+        assert placement == [[0, 0, 2], [1, 2, 4]]
     np.testing.assert_allclose(np.load(out), small_diagram.points, atol=1e-9)
 
 
