@@ -35,33 +35,38 @@ def _run_lyapunov(args) -> int:
     elapsed = time.perf_counter() - start
     exponents = np.asarray(spec.exponents)
     stderr = np.asarray(spec.stderr)
+    resolved = np.asarray(spec.resolved)
     message = spec.result._enumeration[spec.result]
+    # an unresolved exponent's value is only a bound near rounding: null, flagged
+    shown = np.where(resolved, exponents, np.nan)
     payload = {
-        "exponents": _finite_or_none(exponents),
-        "stderr": _finite_or_none(stderr),
-        "sum": float(np.sum(exponents)),
-        "resolution": spec.resolution,
+        "exponents": _finite_or_none(shown),
+        "stderr": _finite_or_none(np.where(resolved, stderr, np.nan)),
+        "resolved": [bool(r) for r in resolved],
+        "sum": float(np.sum(exponents)) if np.all(resolved) else None,
         "speed": float(params.speed),
         "x0": x0.tolist(),
         "time": args.time,
         "transient": args.transient,
-        "interval": args.interval,
+        "interval": spec.interval,
         "rtol": args.rtol,
         "atol": args.atol,
         "message": message,
     }
+    chosen = " (chosen from the spectrum)" if args.interval is None else ""
     lines = [
         f"V = {float(params.speed):g} m/s: Lyapunov spectrum (QR method) over "
         f"{args.time:g} s after {args.transient:g} s, renormalised every "
-        f"{args.interval:g} s ({elapsed:.1f} s wall)",
+        f"{spec.interval:g} s{chosen} ({elapsed:.1f} s wall)",
     ]
-    for i, (lam, err) in enumerate(zip(exponents, stderr)):
-        note = "  (not resolved)" if lam < 0.5 * spec.resolution else ""
-        lines.append(f"  lambda_{i + 1} = {lam: .6g} +- {err:.2g} 1/s{note}")
-    lines.append(
-        f"exponents below about {spec.resolution:.0f} 1/s are not resolved at this "
-        "interval (shorten --interval to resolve them)"
-    )
+    for i, (lam, err, ok) in enumerate(zip(exponents, stderr, resolved)):
+        if ok:
+            lines.append(f"  lambda_{i + 1} = {lam: .6g} +- {err:.2g} 1/s")
+        else:
+            lines.append(
+                f"  lambda_{i + 1}: not resolved at this interval (below rounding; "
+                "shorten --interval or leave it to its default)"
+            )
     if message:
         lines.append(f"note: {message}")
     _emit(args, payload, "\n".join(lines))
@@ -122,7 +127,11 @@ def register(subparsers) -> None:
     p.add_argument("--time", type=float, default=100.0, help="averaging time [s]")
     p.add_argument("--transient", type=float, default=100.0, help="time before [s]")
     p.add_argument(
-        "--interval", type=float, default=0.5, help="renormalisation interval [s]"
+        "--interval",
+        type=float,
+        default=None,
+        help="renormalisation interval [s] (default: chosen from a pilot run so "
+        "that every exponent is resolved)",
     )
     p.add_argument("--rtol", type=float, default=1e-7)
     p.add_argument("--atol", type=float, default=1e-7)

@@ -60,6 +60,23 @@ _NONFINITE = RESULTS.nonfinite_state._value
 # for ~35 % more steps on a cycle at 1e-7 (measured at 50 m/s).
 _WHEELSET_MAX_STEP = 2e-3
 
+# The automatic renormalisation interval. Over one interval the tangent of exponent i
+# shrinks by exp((lambda_i - lambda_1) dt) against the leading one, and it is computed
+# to rounding (eps) relative to that one: log R_ii carries an error of about
+# eps exp((lambda_1 - lambda_i) dt), which is O(1) at (lambda_1 - lambda_i) dt =
+# log(1/eps) = 36. The interval is chosen so that the spread of the spectrum times dt
+# is at most half of that (error ~1e-8 per interval); an exponent whose gap to
+# lambda_1 times dt exceeds three quarters of it (error ~1e-4) is reported as not
+# resolved.
+_LOG_INV_EPS = float(-np.log(np.finfo(np.float64).eps))
+_CHOOSE_GAP = 0.5 * _LOG_INV_EPS
+_RESOLVED_GAP = 0.75 * _LOG_INV_EPS
+# Candidate intervals: the paper's 0.5 halved down to 0.5/64 (a fixed ladder, so that
+# a few compilations serve every call); the pilot that measures the spread runs one
+# chunk of intervals at the finest one.
+_MAX_INTERVAL = 0.5
+_HALVINGS = 6
+
 
 @pretty_repr
 class LyapunovSpectrum(eqx.Module):
@@ -76,13 +93,19 @@ class LyapunovSpectrum(eqx.Module):
     - `running`: the running estimates $\lambda_i(t_j)$ after each interval, shape
         `(*batch, m, k)`, in the order of `exponents` (for convergence plots).
     - `times`: $t_j = j\,\Delta t$ since the end of the transient, shape `(m,)`.
+    - `resolved`: per exponent, whether the interval resolves it: over one interval
+        the tangent of $\lambda_i$ shrinks by $e^{(\lambda_i - \lambda_1)\Delta t}$
+        against the leading one and is computed to rounding relative to it, so
+        $(\lambda_1 - \lambda_i)\Delta t$ must stay well below
+        $\log(1/\varepsilon) \approx 36$ (here: below 27). An unresolved exponent's
+        value is only a bound (it sits near $\lambda_1 + \log(\varepsilon)/\Delta t$);
+        a direction collapsed by a stick phase (the sliding motion on $\Sigma$ has a
+        singular flow map: $\lambda = -\infty$) is never resolved.
     - `x_final`: the state at the end.
+    - `interval`: the renormalisation interval $\Delta t$ used (chosen by the
+        function when it was given as `None`).
     - `resolution`: $\log(\varepsilon)/\Delta t$ with $\varepsilon$ the machine
-        epsilon: over one interval a direction contracting faster than this shrinks
-        below rounding, so exponents near or below it are not resolved (shorten the
-        interval to resolve them). A direction collapsed by a stick phase (the sliding
-        motion on $\Sigma$ has a singular flow map: $\lambda = -\infty$) also ends up
-        there.
+        epsilon: exponents near or below $\lambda_1$ plus this are below rounding.
     - `result`: a [`jaxwheel.RESULTS`][] per orbit; where an interval failed
         (non-finite state, or a limit of the integrator) the exponents are NaN.
 
@@ -92,17 +115,19 @@ class LyapunovSpectrum(eqx.Module):
     spec = jw.lyapunov_spectrum(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
                                 transient=50.0, time=50.0)
     spec.exponents, spec.stderr  # (4,) each, 1/s
-    resolved = spec.exponents > spec.resolution  # the others are below rounding
+    spec.resolved  # per exponent: False where only a bound (see above)
     lam1_t = spec.running[:, 0]  # lambda_1 against spec.times, for convergence
     ```
     """
 
     exponents: Float[Array, "*batch k"]
     stderr: Float[Array, "*batch k"]
+    resolved: Bool[Array, "*batch k"]
     running: Float[Array, "*batch m k"]
     times: Float[Array, " m"]
     x_final: Float[Array, "*batch n"]
     result: RESULTS
+    interval: float = eqx.field(static=True)
     resolution: float = eqx.field(static=True)
 
 
@@ -255,13 +280,17 @@ def _summarise(chunks, m, interval, batches):
 def _finish_spectrum(chunks, x_end, ok, m, interval, batches, throw):
     exponents, stderr, running, times = _summarise(chunks, m, interval, batches)
     result = as_results(jnp.where(ok, 0, _NONFINITE))
+    exponents = jnp.where(ok[..., None], exponents, jnp.nan)
+    gap = (exponents[..., :1] - exponents) * interval
     out = LyapunovSpectrum(
-        exponents=jnp.where(ok[..., None], exponents, jnp.nan),
+        exponents=exponents,
         stderr=stderr,
+        resolved=jnp.isfinite(exponents) & (gap < _RESOLVED_GAP),
         running=running,
         times=times,
         x_final=x_end,
         result=result,
+        interval=interval,
         resolution=float(np.log(np.finfo(x_end.dtype).eps) / interval),
     )
     return maybe_throw(result, out, throw)
@@ -284,12 +313,45 @@ def _check_batches(batches):
         raise ValueError(f"batches must be a positive integer, got {batches}.")
 
 
+def _ladder():
+    return [_MAX_INTERVAL / 2**j for j in range(_HALVINGS + 1)]
+
+
+def _choose_interval(step_at, carry):
+    """The longest interval of the ladder whose product with the spread of the
+    spectrum is at most `_CHOOSE_GAP`, from a pilot of `_CHUNK` intervals at the
+    finest one (module constants). Directions collapsed to the floor (a stick phase)
+    are left out of the spread: no interval resolves them."""
+    finest = _ladder()[-1]
+    _, (logs,) = _chunked(step_at(finest), carry, _CHUNK)
+    try:
+        rates = np.asarray(logs)[:_CHUNK] / finest  # (_CHUNK, *batch, k)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        raise ValueError(
+            "interval=None chooses the renormalisation interval from a pilot run, "
+            "which needs concrete inputs (not under jit/vmap/grad): pass interval."
+        ) from None
+    floor = 0.5 * np.log(np.finfo(rates.dtype).tiny) / finest
+    use = np.isfinite(rates) & (rates > floor)
+    count = use.sum(axis=0)
+    mean = np.where(use, rates, 0.0).sum(axis=0) / np.maximum(count, 1)
+    valid = count > 0
+    high = np.where(valid, mean, -np.inf).max(axis=-1)
+    low = np.where(valid, mean, np.inf).min(axis=-1)
+    spreads = (high - low)[np.any(valid, axis=-1)]
+    spread = float(spreads.max()) if spreads.size else 0.0
+    for dt in _ladder():
+        if spread * dt <= _CHOOSE_GAP:
+            return dt
+    return finest
+
+
 def flow_lyapunov_spectrum(
     flow: Flow,
     x0: Float[ArrayLike, "*batch n"],
     *,
     time: float,
-    interval: float = 0.5,
+    interval: float | None = None,
     transient: float = 0.0,
     num_exponents: int | None = None,
     batches: int = 10,
@@ -313,8 +375,12 @@ def flow_lyapunov_spectrum(
         `eqx.Module` or a module-level function: a new closure per call recompiles.
     - `x0`: initial state(s), shape `(*batch, n)`.
     - `time`: averaging time after the transient (rounded to whole intervals).
-    - `interval`: renormalisation interval $\Delta t$ (see `resolution` of the result:
-        exponents below about $\log(\varepsilon)/\Delta t$ need a shorter one).
+    - `interval`: renormalisation interval $\Delta t$, or `None` (default) to choose
+        it: a pilot of 64 intervals of $0.5/64$ from `x0` measures the spread
+        $\lambda_1 - \lambda_k$ and the longest of $0.5, 0.25, \dots, 0.5/64$ with
+        spread $\cdot\,\Delta t \le \log(1/\varepsilon)/2$ is used, so that every
+        exponent is resolved (`resolved` of the result says where one is not, as
+        with a given interval too long for the spectrum). Needs concrete inputs.
     - `transient`: time integrated first (rounded to whole intervals). The tangents
         are propagated and renormalised through it too, so that the frame is aligned
         with the Oseledets directions when the averaging starts (without that, a zero
@@ -336,11 +402,9 @@ def flow_lyapunov_spectrum(
     # unaligned and they converge only as 1/time
     ```
     """
-    _check_times(time, interval)
+    _check_times(time, _ladder()[-1] if interval is None else interval)
     _check_transient(transient)
     _check_batches(batches)
-    m = _intervals("time", time, interval)
-    m0 = _intervals("transient", transient, interval)
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
     n = x0.shape[-1]
     k = n if num_exponents is None else int(num_exponents)
@@ -348,13 +412,22 @@ def flow_lyapunov_spectrum(
         raise ValueError(f"num_exponents must be in [1, {n}], got {num_exponents}.")
     batch = x0.shape[:-1]
     q0 = jnp.broadcast_to(_generic_frame(n, k, x0.dtype), batch + (n, k))
-    interval = float(interval)
-
-    def step(carry, count):
-        *carry, logs = _qr_chunk(flow, *carry, count, interval)
-        return tuple(carry), logs
-
     carry = (x0, q0, jnp.ones(batch, bool))
+
+    def step_at(dt):
+        def step(carry, count):
+            *carry, logs = _qr_chunk(flow, *carry, count, dt)
+            return tuple(carry), logs
+
+        return step
+
+    if interval is None:
+        interval = _choose_interval(step_at, carry)
+    interval = float(interval)
+    _check_times(time, interval)
+    m = _intervals("time", time, interval)
+    m0 = _intervals("transient", transient, interval)
+    step = step_at(interval)
     carry, _ = _chunked(step, carry, m0)
     (x_end, _, ok), chunks = _chunked(step, carry, m)
     return _finish_spectrum(chunks, x_end, ok, m, interval, int(batches), throw)
@@ -605,7 +678,7 @@ def lyapunov_spectrum(
     *,
     time: float = 100.0,
     transient: float = 0.0,
-    interval: float = 0.5,
+    interval: float | None = None,
     num_exponents: int | None = None,
     rtol: float = 1e-7,
     atol: float = 1e-7,
@@ -630,10 +703,11 @@ def lyapunov_spectrum(
     - `x0`: initial state `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
     - `time`: averaging time after the transient [s].
     - `transient`: time integrated first [s].
-    - `interval`: renormalisation interval [s] (0.5 s as in the paper). The wheelset's
-        fast creep modes contract at a few hundred per second: resolving the whole
-        spectrum takes an interval of about 0.05 s; 0.5 s resolves the exponents above
-        about -70 /s (`resolution` of the result).
+    - `interval`: renormalisation interval [s], or `None` (default): chosen from the
+        spectrum's spread as in [`jaxwheel.flow_lyapunov_spectrum`][]. The wheelset's
+        fast creep modes contract at a few hundred per second, so the whole spectrum
+        takes about 0.06 s; the paper's 0.5 s resolves only the exponents above about
+        -50 /s (`resolved` of the result says which).
     - `num_exponents`: how many of the largest exponents (default all four).
     - `rtol`, `atol`, `solver`, `max_steps`, `max_events`: of each interval's
         [`jaxwheel.simulate`][].

@@ -227,6 +227,7 @@ def test_wheelset_cycle_exponents_are_log_multipliers_over_period():
     np.testing.assert_allclose(lam[1:3], expected, rtol=2e-3)
     # the fast creep mode: resolved at this interval, far below the others
     assert spec.resolution < lam[3] < 3 * lam[2]
+    assert np.all(np.asarray(spec.resolved))
     assert int(spec.result._value) == 0
 
 
@@ -257,6 +258,7 @@ def test_wheelset_stuck_state_collapses_the_sliding_direction():
     # discrete decay: Dopri5's R(z) - exp(z) ~ z^6/3600 gives 4e-4 relative
     assert lam[2] == pytest.approx(expected[2], rel=1e-3)
     assert lam[3] < 0.5 * spec.resolution  # collapsed, not a spurious neutral one
+    assert np.asarray(spec.resolved).tolist() == [True, True, True, False]
 
 
 def test_cli_lyapunov_json(capsys):
@@ -269,8 +271,39 @@ def test_cli_lyapunov_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert len(out["exponents"]) == 4
     assert out["exponents"][2] < -400
-    assert out["exponents"][3] < 0.5 * out["resolution"]
-    assert out["resolution"] == pytest.approx(np.log(np.finfo(float).eps) / 0.05)
+    # the collapsed direction (-inf) is not resolved: null and flagged, no bound
+    assert out["exponents"][3] is None and out["stderr"][3] is None
+    assert out["resolved"] == [True, True, True, False]
+    assert out["sum"] is None and "resolution" not in out
+    assert out["interval"] == 0.05
+
+
+def test_cli_lyapunov_default_resolves_the_spectrum(capsys):
+    # `jaxwheel lyapunov --speed 50` with the default interval: every exponent is
+    # resolved, the slow ones are the log Floquet multipliers over the period
+    # (-10.298, -66.19 /s, the test above) and the fast creep mode is far below them
+    # (-227 /s in the README's run). At the paper's 0.5 s (the old default) the last
+    # two came out -64.8 and -69.1: both are flagged here.
+    parser = argparse.ArgumentParser(prog="jaxwheel")
+    register(parser.add_subparsers(dest="command", required=True))
+    argv = "lyapunov --speed 50 --time 5 --transient 5 --json".split()
+    args = parser.parse_args(argv)
+    assert args.func(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["resolved"] == [True] * 4
+    lam = out["exponents"]
+    # the cycle's neutral direction: a finite-time estimate of 0 is O(1/T)
+    assert abs(lam[0]) < 1.0 / 5.0, lam
+    expected = np.log(CYCLE_MULTIPLIERS) / CYCLE_PERIOD
+    # 5 s of averaging at rtol 1e-7: 3 % (the long run above agrees to 2e-3)
+    np.testing.assert_allclose(lam[1:3], expected, rtol=3e-2, err_msg=str(lam))
+    assert lam[3] < 2 * lam[2], lam
+    assert out["interval"] <= 0.0625
+    args = parser.parse_args(argv + ["--interval", "0.5"])
+    assert args.func(args) == 0
+    coarse = json.loads(capsys.readouterr().out)
+    assert coarse["resolved"][:2] == [True, True]
+    assert coarse["resolved"][3] is False and coarse["exponents"][3] is None
 
 
 def test_plot_running_estimates(tmp_path):
@@ -288,3 +321,37 @@ def test_plot_running_estimates(tmp_path):
     assert float(big.exponent) == pytest.approx(0.3, abs=1e-9)
     ax = plot_lyapunov(big, bands=False)
     assert ax.get_legend() is not None
+
+
+def test_default_interval_resolves_a_wide_spectrum():
+    # closed form: a linear flow with exponents 0.3, -1 and -200 (a fast mode like
+    # the wheelset's creep modes). At the paper's 0.5 s the fast tangent shrinks by
+    # e^-100 against the leading one per interval, far below rounding (e^-36): its
+    # estimate is only a bound and must be flagged; the default chooses an interval
+    # short enough to resolve it.
+    # in a skewed basis: with orthogonal eigenvectors the aligned frame would keep
+    # the fast direction exactly (no rounding mixes into it), which a nonlinear flow
+    # never does
+    rates = jnp.array([0.3, -1.0, -200.0])
+    basis = jnp.array([[1.0, 0.5, 0.3], [0.0, 1.0, 0.4], [0.2, 0.0, 1.0]])
+
+    def flow(x, dt):
+        return basis @ (jnp.exp(rates * dt) * jnp.linalg.solve(basis, x))
+
+    spec = flow_lyapunov_spectrum(flow, jnp.ones(3), time=5.0, transient=20.0)
+    # the ladder 0.5 / 2^j: spread 200.3 x dt <= 18 at dt = 0.0625
+    assert spec.interval == 0.0625
+    assert np.all(np.asarray(spec.resolved))
+    np.testing.assert_allclose(spec.exponents, rates, rtol=1e-9, atol=1e-9)
+    coarse = flow_lyapunov_spectrum(
+        flow, jnp.ones(3), time=5.0, transient=20.0, interval=0.5
+    )
+    assert np.asarray(coarse.resolved).tolist() == [True, True, False]
+    # what the flag guards against: the resolved ones are exact (1e-9), the
+    # unresolved one is rounding residue (-211 here)
+    np.testing.assert_allclose(coarse.exponents[:2], rates[:2], rtol=1e-9)
+    assert abs(float(coarse.exponents[2]) + 200.0) > 1.0
+    with pytest.raises(ValueError, match="interval"):
+        jax.jit(lambda x: flow_lyapunov_spectrum(flow, x, time=1.0).exponents)(
+            jnp.ones(3)
+        )
