@@ -20,6 +20,13 @@ import os
 import jax
 
 
+# JAX caches only kernels that took at least this long to compile (its default, 1 s,
+# leaves out the many small kernels of a Python-driven continuation, which add up to
+# several seconds per process); kept if the user changed it.
+_MIN_COMPILE_SECS = 0.1
+_JAX_DEFAULT_MIN_COMPILE_SECS = 1.0
+
+
 def default_cache_dir() -> str | None:
     """The directory jaxwheel would use, or `None` when the cache is switched off.
 
@@ -57,4 +64,11 @@ def enable_compilation_cache() -> str | None:
         # every compilation
         return None
     jax.config.update("jax_compilation_cache_dir", path)
+    if (
+        jax.config.jax_persistent_cache_min_compile_time_secs
+        == _JAX_DEFAULT_MIN_COMPILE_SECS
+    ):
+        jax.config.update(
+            "jax_persistent_cache_min_compile_time_secs", _MIN_COMPILE_SECS
+        )
     return path
