@@ -46,6 +46,7 @@ from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._integrate import EventDrivenSolver
 from ._params import field_names, WheelsetParams
 from ._poincare import poincare
+from ._repr import pretty_repr
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem
 
@@ -136,6 +137,7 @@ def kind_in_words(kind: int, period: int, symmetry: int, detail: bool = False) -
     return text
 
 
+@pretty_repr(codes={"kind": AttractorKind, "symmetry": Symmetry}, words="describe")
 class Classification(eqx.Module):
     r"""Result of [`jaxwheel.classify_points`][] and [`jaxwheel.classify_attractor`][].
 

@@ -54,37 +54,42 @@ def _run_lyapunov(args) -> int:
     elapsed = time.perf_counter() - start
     exponents = np.asarray(spec.exponents)
     stderr = np.asarray(spec.stderr)
+    resolved = np.asarray(spec.resolved)
     message = spec.result._enumeration[spec.result]
     name = result_names()[int(spec.result._value)]
     failed = bool(failed_codes(int(spec.result._value)))
+    # an unresolved exponent's value is only a bound near rounding: null, flagged
+    shown = np.where(resolved, exponents, np.nan)
     payload = {
-        "exponents": _finite_or_none(exponents),
-        "stderr": _finite_or_none(stderr),
-        "sum": float(np.sum(exponents)),
-        "resolution": spec.resolution,
+        "exponents": _finite_or_none(shown),
+        "stderr": _finite_or_none(np.where(resolved, stderr, np.nan)),
+        "resolved": [bool(r) for r in resolved],
+        "sum": float(np.sum(exponents)) if np.all(resolved) else None,
         "speed": float(params.speed),
         "x0": x0.tolist(),
         "time": args.time,
         "transient": args.transient,
-        "interval": args.interval,
+        "interval": spec.interval,
         "rtol": args.rtol,
         "atol": args.atol,
         "result": name,
         "failed": failed,
         "message": message,
     }
+    chosen = " (chosen from the spectrum)" if args.interval is None else ""
     lines = [
         f"V = {float(params.speed):g} m/s: Lyapunov spectrum (QR method) over "
         f"{args.time:g} s after {args.transient:g} s, renormalised every "
-        f"{args.interval:g} s ({elapsed:.1f} s wall)",
+        f"{spec.interval:g} s{chosen} ({elapsed:.1f} s wall)",
     ]
-    for i, (lam, err) in enumerate(zip(exponents, stderr)):
-        note = "  (not resolved)" if lam < 0.5 * spec.resolution else ""
-        lines.append(f"  lambda_{i + 1} = {lam: .6g} +- {err:.2g} 1/s{note}")
-    lines.append(
-        f"exponents below about {spec.resolution:.0f} 1/s are not resolved at this "
-        "interval (shorten --interval to resolve them)"
-    )
+    for i, (lam, err, ok) in enumerate(zip(exponents, stderr, resolved)):
+        if ok:
+            lines.append(f"  lambda_{i + 1} = {lam: .6g} +- {err:.2g} 1/s")
+        else:
+            lines.append(
+                f"  lambda_{i + 1}: not resolved at this interval (below rounding; "
+                "shorten --interval or leave it to its default)"
+            )
     if failed:
         lines.append(
             f"failed: an interval's run stopped ({name}): {failure_hint(name)}; the "
@@ -98,7 +103,9 @@ def _run_lyapunov(args) -> int:
 
 def _check_times(args) -> None:
     for option in ("transient", "time", "interval"):
-        value = getattr(args, option)
+        value = getattr(args, option, None)
+        if value is None:  # an interval chosen from the spectrum
+            continue
         if not value >= 0 or (option != "transient" and value == 0):
             relation = ">= 0" if option == "transient" else "> 0"
             raise CommandError(f"--{option} must be {relation}, got {value:g}.")
@@ -175,8 +182,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--interval",
         type=finite_float,
-        default=0.5,
-        help="renormalisation interval [s]",
+        default=None,
+        help="renormalisation interval [s] (default: chosen from a pilot run so "
+        "that every exponent is resolved)",
     )
     _add_tolerances(p)
     add_limits(p, 1_000_000, 4096, "per renormalisation interval")
@@ -204,8 +212,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--interval",
         type=finite_float,
-        default=0.5,
-        help="renormalisation interval [s]",
+        default=None,
+        help="renormalisation interval [s] (default: chosen from a pilot run so "
+        "that every exponent is resolved)",
     )
     _add_tolerances(p)
     add_limits(p, 10_000_000, 10_000_000, "of the section run")

@@ -48,6 +48,7 @@ from ._integrate import EventDrivenSolver
 from ._lyapunov import lyapunov_spectrum
 from ._params import field_names, WheelsetParams
 from ._poincare import _run_section
+from ._repr import pretty_repr
 from ._solution import RESULTS
 from ._user_warning import warn_user
 
@@ -56,6 +57,7 @@ _DIRECTIONS = ("up", "down", "independent")
 _NUM_OUTPUTS = 5  # points, counts, final states, result codes, final times
 
 
+@pretty_repr(codes={"result": RESULTS})
 class BifurcationDiagram(eqx.Module):
     r"""Section points of a brute-force bifurcation diagram.
 
