@@ -16,7 +16,7 @@ def creepages(x: State, params: WheelsetParams) -> tuple[Scalar, Scalar]:
     $$\xi_x = \frac{a\dot\psi}{V} + \frac{\lambda y}{r_0},\qquad
       \xi_y = \frac{\dot y}{V} - \psi$$
 
-    (MODEL.md: the extracted paper lost the $a\dot\psi/V$ term.)
+    (docs/model.md: the extracted paper lost the $a\dot\psi/V$ term.)
 
     **Arguments:**
 

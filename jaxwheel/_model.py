@@ -1,7 +1,7 @@
 r"""The Filippov system: the two smooth side fields, the stick field, and the rules on
 the switching surface $\Sigma = \{\dot y = 0\}$.
 
-State $x = [y, \dot y, \psi, \dot\psi]$. Equations of motion (MODEL.md, with the sign
+State $x = [y, \dot y, \psi, \dot\psi]$. Equations of motion (docs/model.md, the sign
 errata of the printed eqs. (5)-(6) corrected):
 
 $$m\ddot y = -2F_y - 2K_s y - \operatorname{sign}(\dot y)F_\mu(\dot y),\qquad
@@ -252,7 +252,7 @@ def lateral_force_parts(x: tuple, params):
 def classify_on_sigma(
     x: State, params: WheelsetParams, *, rtol: float = 1e-9
 ) -> IntScalar:
-    r"""Classify a point of $\Sigma$ by the Filippov rules of MODEL.md.
+    r"""Classify a point of $\Sigma$ by the Filippov rules of docs/model.md.
 
     With $R = R(x)$ and $F_s = F_\mu(0)$ = `static_friction`:
 

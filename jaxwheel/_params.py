@@ -1,4 +1,4 @@
-"""Wheelset parameters (Table 1 of Zhang, True & Dai 2018, errata of MODEL.md)."""
+"""Wheelset parameters (Table 1 of Zhang, True & Dai 2018, errata of docs/model.md)."""
 
 import dataclasses
 
@@ -49,7 +49,7 @@ class WheelsetParams(eqx.Module):
     batched with `jax.vmap`.
 
     Defaults are Table 1 of Zhang, True & Dai (2018), with the damper forces named by
-    meaning (MODEL.md): ``static_friction`` is the friction force at zero sliding
+    meaning (docs/model.md): ``static_friction`` is the friction force at zero sliding
     velocity (the stick bound), ``kinetic_friction`` the force at high velocity. The
     printed variant of the paper is the same model with the two values swapped.
 

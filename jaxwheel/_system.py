@@ -4,7 +4,7 @@ The event-driven integrator runs any system of this family, the wheelset being o
 a state $x = (x_1, x_2, x_3, x_4)$ whose component $x_2$ is a sliding velocity, a
 smooth field for each side of $\Sigma$ and for sticking (mode $s = +1, -1, 0$), and
 the force $R(x)$ that the friction must balance on $\Sigma$. The rules (Filippov's
-convex method specialised to dry friction, MODEL.md):
+convex method specialised to dry friction, docs/model.md):
 
 - arriving on $\Sigma$ from side $s$: cross into $-s$ if $sR > F_s$, else stick;
 - stuck: leave into the side $\operatorname{sign}(-R)$ once $|R|$ reaches $F_s$.
@@ -125,7 +125,7 @@ def start_mode(system: AbstractFilippovSystem, x: tuple):
 
 
 class WheelsetSystem(AbstractFilippovSystem):
-    r"""The wheelset of MODEL.md as a Filippov system (built from `Coefficients`).
+    r"""The wheelset of docs/model.md as a Filippov system (built from `Coefficients`).
 
     The state is $x = (y, \dot y, \psi, \dot\psi)$, the fields are those of
     [`jaxwheel.mode_field`][], $R = 2F_y + 2K_s y$ and $F_s$ the static friction.

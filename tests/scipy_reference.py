@@ -1,6 +1,6 @@
 """Independent numpy/scipy reference for the nonsmooth wheelset model.
 
-This module re-implements the model of ``/work/shared/MODEL.md`` (Zhang, True & Dai,
+This module re-implements the model of ``docs/model.md`` (Zhang, True & Dai,
 IJBC 2018, with the corrections stated there) from the equations alone, without
 importing ``jaxwheel``.  The test suite uses it as ground truth for the JAX
 event-driven integrator, so it favours clarity and tight tolerances over speed.
@@ -60,10 +60,10 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class Params:
-    """Model parameters (MODEL.md table), SI units.
+    """Model parameters (docs/model.md table), SI units.
 
     ``F_static`` is the friction force at zero sliding speed (the stick bound) and
-    ``F_kinetic`` the high-speed limit; the printed paper swaps them (MODEL.md).
+    ``F_kinetic`` the high-speed limit; the printed paper swaps them (docs/model.md).
     """
 
     m: float = 1022.0
@@ -111,7 +111,7 @@ def creep_forces(xi_x: float, xi_y: float, p: Params) -> tuple[float, float]:
     """Vermeulen-Johnson creep forces ``(F_x, F_y)``.
 
     Uses ``F_R / xi_R = C (1 - u/3 + u^2/27)`` below saturation so the forces are
-    finite at zero creepage (MODEL.md); ``F_R = mu N`` for ``u >= 3``.
+    finite at zero creepage (docs/model.md); ``F_R = mu N`` for ``u >= 3``.
     """
     sx = xi_x / p.Phi
     sy = xi_y / p.Psi

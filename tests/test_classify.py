@@ -2,7 +2,7 @@
 
 A period-3 window of the logistic map, a quasi-periodic linear flow on the torus,
 Lorenz (chaotic, with the QR exponent), synthetic mirror pairs, and the wheelset:
-symmetric period-1 at V = 50 m/s (MODEL.md), a mirror pair of asymmetric period-2
+symmetric period-1 at V = 50 m/s (docs/model.md), a mirror pair of asymmetric period-2
 cycles at 60 m/s (the paper's period doubling of the asymmetric cycles, 59.5-61.5),
 the stuck stationary state at 40 m/s.
 """

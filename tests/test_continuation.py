@@ -1,5 +1,5 @@
 """Pseudo-arclength continuation: textbook branches with closed-form special points,
-and the wheelset's boundary equilibria (MODEL.md)."""
+and the wheelset's boundary equilibria (docs/model.md)."""
 
 import jax
 import jax.numpy as jnp
@@ -192,7 +192,7 @@ def test_boundary_equilibria_continued_in_speed_and_conicity():
     np.testing.assert_allclose(xs, np.broadcast_to(x_plus, xs.shape), atol=1e-15)
     mu, _ = _specials(branch, SpecialPoint.HOPF)
     assert mu.shape == (1,)
-    np.testing.assert_allclose(mu[0], 44.37880, atol=1e-4)  # MODEL.md
+    np.testing.assert_allclose(mu[0], 44.37880, atol=1e-4)  # docs/model.md
     hopf = boundary_hopf(P, search=SEARCH)
     np.testing.assert_allclose(mu[0], hopf.parameter, atol=1e-8)
     stable = np.asarray(branch.stable)[: int(branch.num_points)]
@@ -238,7 +238,7 @@ def test_stuck_interval_closed_form():
     np.testing.assert_allclose(sets.x_plus[:, 2], psi, rtol=1e-12)
     for k in (2, 3, 4):  # other V, and V = 120 with lambda = 0.02: same state
         np.testing.assert_array_equal(sets.x_plus[k], sets.x_plus[1])
-    # MODEL.md psi* at the defaults, 1e-9 absolute
+    # docs/model.md psi* at the defaults, 1e-9 absolute
     assert abs(float(sets.yaw_max[1]) - 5.05937e-5) < 1e-9
     # mirror symmetry: both boundary Jacobians have the same spectrum
     np.testing.assert_allclose(sets.eigenvalues_plus, sets.eigenvalues_minus)

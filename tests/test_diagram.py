@@ -40,7 +40,7 @@ def test_sweeps_reproduce_reference_states(small_diagram):
     d = small_diagram
     assert d.directions == ("up", "down")
     assert d.points.shape == (2, 2, 2, 4, 4)  # direction, value, ic (+ mirror), sample
-    # MODEL.md: symmetric period-1 cycle at 50 m/s, section point to 1e-6; it is
+    # docs/model.md: symmetric period-1 cycle at 50 m/s, section point to 1e-6; it is
     # reached from x0, from its mirror, sweeping up (from 40) and down
     target = np.array([0.0223797, 0.0, 0.00264452, -0.461615])
     pts = np.asarray(d.points[:, 1])
@@ -67,7 +67,7 @@ def test_sweeps_reproduce_reference_states(small_diagram):
 
 
 def test_classification_is_stored_with_the_diagram(small_diagram, tmp_path):
-    # MODEL.md: stationary (stuck) at 40 m/s, a symmetric period-1 cycle at 50 m/s;
+    # docs/model.md: stationary (stuck) at 40 m/s, a symmetric period-1 cycle at 50 m/s;
     # the run from x0 and the one from its mirror -x0 are told apart as mirror runs
     c = small_diagram.classification
     kind, period = np.asarray(c.kind), np.asarray(c.period)
@@ -132,7 +132,7 @@ def test_classify_diagram_mirror_pairs_and_exponents(tmp_path, monkeypatch):
         )
         for _ in range(2)
     ]
-    cycle = [0.0223797, 0.0, 0.00264452, -0.461615]  # MODEL.md, V = 50
+    cycle = [0.0223797, 0.0, 0.00264452, -0.461615]  # docs/model.md, V = 50
     finals = [cycle, cycle, cycle, [0.01, 0.0, 0.0, 0.0]]
     x0 = [[0.01, 0, 0, 0], [-0.01, 0, 0, 0], [0.0, 0, 0, 0], [0.0, 0, 0, 0]]
     diag = _synthetic(np.stack([a, b, *scatter]), x0, finals, 50.0)

@@ -1,5 +1,5 @@
 """Hopf points, first Lyapunov coefficients, gradients, the conicity study and the CLI,
-against closed forms, textbook values and MODEL.md."""
+against closed forms, textbook values and docs/model.md."""
 
 import argparse
 import json
@@ -155,11 +155,11 @@ def test_smooth_hopf_brusselator_value_and_gradient():
 
 
 # ---------------------------------------------------------------------------------
-# The wheelset against MODEL.md
+# The wheelset against docs/model.md
 
 
 def test_boundary_hopf_reference_values():
-    # MODEL.md: B(V) = 0 at 44.37880 m/s (1e-4) with eigenvalues +-29.2733i,
+    # docs/model.md: B(V) = 0 at 44.37880 m/s (1e-4) with eigenvalues +-29.2733i,
     # -409.745, -501.463 (1e-3 rel); printed-friction variant 44.3329 (1e-4).
     hopf = boundary_hopf(P, search=SEARCH)
     assert hopf.result == HopfResult.successful
@@ -205,7 +205,7 @@ def test_boundary_hopf_not_found_raises():
 
 
 def test_friction_free_hopf_and_linear_jacobian():
-    # MODEL.md: Hopf of the friction-free (linear) model at 44.11195 m/s (1e-4).
+    # docs/model.md: Hopf of the friction-free (linear) model at 44.11195 m/s (1e-4).
     hopf = friction_free_hopf(P)
     np.testing.assert_allclose(hopf.parameter, 44.11195, atol=1e-4)
     np.testing.assert_allclose(hopf.state, 0.0, atol=1e-15)
@@ -276,7 +276,7 @@ def test_hopf_speed_gradients_match_finite_differences():
 
 
 def test_conicity_sweep(caplog):
-    # One vmapped sweep over 60 conicities: the six MODEL.md values (1e-2 abs), equal
+    # One vmapped sweep over 60 conicities: the docs/model.md values (1e-2 abs), equal
     # to a loop of single boundary_hopf calls (rounding, 1e-10 rel), no recompilation
     # for new values, a failed lane reported without an exception, and l1 > 0
     # everywhere on [0.01, 0.6] (no sign change).

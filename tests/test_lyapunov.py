@@ -206,7 +206,7 @@ def test_relay_spectrum_matches_saltation_closed_form():
 
 # --- the wheelset ---------------------------------------------------------------------
 P = jw.WheelsetParams()
-# MODEL.md: the symmetric period-1 cycle at V = 50 m/s, its section point and period
+# docs/model.md: symmetric period-1 cycle at V = 50 m/s, its section point and period
 CYCLE_POINT = np.array([0.0223797, 0.0, 0.00264452, -0.461615])
 CYCLE_PERIOD = 0.194144
 # eigenvalues of jax.jacfwd of jw.return_map at that point, rtol = atol = 1e-10

@@ -22,7 +22,7 @@ states = hnp.arrays(
 
 
 def test_boundary_yaw_reference():
-    # MODEL.md reference value, tolerance 1e-9 absolute.
+    # docs/model.md reference value, tolerance 1e-9 absolute.
     assert abs(float(jw.boundary_yaw(P)) - 5.05937e-5) < 1e-9
 
 

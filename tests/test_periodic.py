@@ -2,7 +2,7 @@
 
 Independent references: closed forms of a Stuart-Landau / Bautin oscillator and of a
 piecewise-linear relay oscillator (cycle, return map and half map) run
-through the same shooting code as a Filippov system; MODEL.md's V = 50 cycle; the
+through the same shooting code as a Filippov system; docs/model.md's V = 50 cycle; the
 scipy DOP853 section sequences of `tests/data` (`scipy_reference.py`, 1e-12);
 central finite differences of the public `return_map` at rtol 1e-12; brute-force
 simulation on both sides of each bifurcation; finite differences of the critical
@@ -33,7 +33,7 @@ from jaxwheel._periodic import (
 
 DATA = pathlib.Path(__file__).parent / "data"
 P = jw.WheelsetParams()
-Z50 = np.array([0.0223797, 0.00264452, -0.461615])  # MODEL.md, 1e-6
+Z50 = np.array([0.0223797, 0.00264452, -0.461615])  # docs/model.md, 1e-6
 Z55 = np.array([0.02622818, 0.00489282, -0.51870281])
 Z4448 = np.array([0.00225155, 0.00016412, -0.04354899])
 

@@ -1,7 +1,7 @@
 """Validation of the independent scipy reference (``scipy_reference.py``).
 
 These tests make the reference trustworthy before it is used to check the JAX
-engine: they compare it with MODEL.md's reference values and check its hybrid
+engine: they compare it with docs/model.md's reference values and check its hybrid
 logic against closed-form Coulomb-friction solutions, using a separate tiny
 1-DOF hybrid loop written here.
 
@@ -112,7 +112,7 @@ def test_v40_ends_stuck_near_stationary_segment(run40):
     assert ydot == 0.0
     assert abs(y) < 5e-6
     assert abs(psi) <= PSI_STAR
-    # While stuck, yaw creeps at the rate MODEL.md quotes: psidot = -lam y V/(a r0).
+    # While stuck, yaw creeps at the docs/model.md rate: psidot = -lam y V/(a r0).
     assert psidot == pytest.approx(-p.lam * y * p.V / (p.a * p.r0), rel=1e-3)
 
 

@@ -1,7 +1,7 @@
 """The event-driven engine: simulate, Poincare sections, return map, derivatives.
 
 References: the independent scipy hybrid loop in `scipy_reference.py` (DOP853 at
-1e-12, validated against MODEL.md in `test_scipy_reference.py`), MODEL.md's values,
+1e-12, checked against docs/model.md in `test_scipy_reference.py`), its values,
 closed forms, symmetry and finite differences.
 """
 
@@ -69,7 +69,7 @@ def test_events_agree_with_live_scipy_run_through_stick_phases():
 
 
 def test_model_reference_cycle_at_50():
-    # MODEL.md: symmetric period-1 cycle, section point and period (1e-6, 1e-5).
+    # docs/model.md: symmetric period-1 cycle, section point and period (1e-6, 1e-5).
     sec = jw.poincare(
         P.replace(speed=50.0), [0.01, 0, 0, 0], transient=100.0, n_points=3, **TIGHT
     )
@@ -80,7 +80,7 @@ def test_model_reference_cycle_at_50():
 
 
 def test_stationary_at_40():
-    # MODEL.md: the orbit sticks and ends stationary, y -> 0, |psi| -> psi*. The
+    # docs/model.md: the orbit sticks and ends stationary, y -> 0, |psi| -> psi*. The
     # approach is an ever slower stick-slip: stick phases lengthen as y shrinks.
     psi_star = float(jw.boundary_yaw(P))
     traj = jw.simulate(P.replace(speed=40.0), [0.01, 0, 0, 0], 60.0, **TIGHT)

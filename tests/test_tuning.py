@@ -1,6 +1,6 @@
 """Differentiable objectives, sensitivities and tuning (issue 7).
 
-Independent references: MODEL.md's V = 50 cycle; the scipy DOP853 section sequence
+Independent references: docs/model.md's V = 50 cycle; the scipy DOP853 section sequence
 of `tests/data` at V = 44.48 (a cycle that sticks); central finite differences of
 the converged objectives (computed at 1e-10/1e-9 tolerances, so that a difference
 over a relative step of ~1e-3 is accurate to ~1e-6 and the tolerance rel 1e-4 has
@@ -23,7 +23,7 @@ from jaxwheel.cli import main
 
 DATA = pathlib.Path(__file__).parent / "data"
 P50 = jw.WheelsetParams(speed=50.0)
-GUESS50 = jnp.array([0.0223797, 0.00264452, -0.461615])  # MODEL.md
+GUESS50 = jnp.array([0.0223797, 0.00264452, -0.461615])  # docs/model.md
 STEPS = {"static_friction": 10.0, "spring_stiffness": 1e3, "conicity": 1e-4}
 # The static friction moves the 50 m/s cycle by only ~1e-8 m per 10 N (elasticity
 # 6e-5): its finite difference needs the flow at 1e-12 and Newton converged below
@@ -44,14 +44,14 @@ def _cycle_measures(p, guess=GUESS50):
 
 
 def test_hunting_cycle_matches_model_reference():
-    # MODEL.md: section point 1e-6 abs, period 1e-5; from a simulated start
+    # docs/model.md: section point 1e-6 abs, period 1e-5; from a simulated start
     c = jw.hunting_cycle(P50)
     assert bool(c.converged) and bool(c.differentiable)
     ref = np.array([0.0223797, 0.00264452, -0.461615])
     np.testing.assert_allclose(np.asarray(c.point), ref, atol=1e-6)
     assert abs(float(c.period) - 0.194144) < 1e-5
     assert float(c.amplitude) == pytest.approx(float(c.point[0]))
-    # no stick at 50 m/s (MODEL.md: stick only near the fold), a stable cycle
+    # no stick at 50 m/s (docs/model.md: stick only near the fold), a stable cycle
     assert float(c.stick_time) == 0.0 and int(c.num_stick) == 0
     assert np.all(np.abs(np.asarray(c.map_multipliers)) < 1)
 
@@ -204,7 +204,7 @@ def test_hopf_sensitivity_against_finite_differences_and_symmetry():
     p = jw.WheelsetParams()
     s = jw.sensitivity(jw.HopfSpeed(), p)
     assert bool(s.differentiable)
-    assert float(s.value) == pytest.approx(44.37880, abs=1e-4)  # MODEL.md
+    assert float(s.value) == pytest.approx(44.37880, abs=1e-4)  # docs/model.md
     grads = dict(zip(s.fields, np.asarray(s.gradient)))
     ela = dict(zip(s.fields, np.asarray(s.elasticity)))
 
