@@ -35,9 +35,7 @@ def make_diagram() -> None:
     from jaxwheel.cli import main
 
     with tempfile.TemporaryDirectory() as tmp:
-        rc = main(
-            ["diagram", "--out", str(DIAGRAM_PNG), "--data", f"{tmp}/diagram.nc"]
-        )
+        rc = main(["diagram", "--out", str(DIAGRAM_PNG), "--data", f"{tmp}/diagram.nc"])
     if rc:
         raise SystemExit(f"make_figures: `jaxwheel diagram` failed ({rc}).")
 

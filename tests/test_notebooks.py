@@ -5,6 +5,9 @@ cell fails the test. The test run's persistent compilation cache (conftest.py)
 serves all the kernels."""
 
 import pathlib
+import re
+import subprocess
+import tomllib
 
 import nbformat
 import pytest
@@ -12,7 +15,8 @@ from conftest import JAX_CACHE_DIR
 from nbclient import NotebookClient
 
 
-NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+ROOT = pathlib.Path(__file__).parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
 def test_notebooks_exist():
@@ -51,3 +55,31 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
         if out.get("output_type") == "error"
     ]
     assert not errors
+
+
+def test_full_mode_does_not_overwrite_the_gallery():
+    # full mode saves to FIGURES: notebooks/output/ (git-ignored) by default, the
+    # tracked gallery notebooks/figures/ only when JAXWHEEL_FIGURES says so
+    # (docs/make_figures.py)
+    for path in NOTEBOOKS:
+        source = "".join(
+            "".join(c["source"]) for c in nbformat.read(path, as_version=4).cells
+        )
+        assert 'FIGURES = os.environ.get("JAXWHEEL_FIGURES", "output")' in source
+        assert 'savefig(f"{FIGURES}/' in source, path.name
+    ignored = subprocess.run(
+        ["git", "check-ignore", "-q", "notebooks/output/x.png"], cwd=ROOT
+    )
+    assert ignored.returncode == 0, "notebooks/output/ is not git-ignored"
+
+
+def test_test_extra_has_what_the_notebooks_use():
+    # the kernel and executor the README's command needs, and ipywidgets for the
+    # notebook progress bar of tqdm.auto (without it: "IProgress not found")
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]["test"]
+    names = {re.split(r"[<>=!~ \[]", r)[0] for r in extra}
+    assert {"nbclient", "nbformat", "ipykernel", "ipywidgets"} <= names
+    readme = (ROOT / "README.md").read_text()
+    assert "jupyter execute notebooks/" in readme

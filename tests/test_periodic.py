@@ -292,6 +292,8 @@ def test_neimark_sacker_against_brute_force(orbit55):
     (ns,) = branch.special
     v_ns = float(ns.parameter)
     assert 56.0 < v_ns < 56.5
+    # the README's values (rounded there: one unit in the last digit)
+    assert abs(v_ns - 56.235735) <= 1e-6 and abs(ns.rotation_number - 0.44821) <= 1e-5
     mult = np.asarray(ns.orbit.map_multipliers)
     assert abs(abs(mult[0]) - 1) < 1e-6 and abs(mult[0].imag) > 0.1
     assert abs(float(ns.rotation_number) - np.angle(mult[0]) / (2 * np.pi)) < 1e-12

@@ -101,8 +101,9 @@ TUNING = "cycle = jw.hunting_cycle(p)"
 
 CHECKS = {
     EXAMPLE: [
-        # the run's own section point (rtol 1e-7, 100 s transient), rounded; docs/model.md's
-        # reference [0.0223797, 0, 0.00264452, -0.461615] holds to 1e-6 (test_simulate)
+        # the run's own section point (rtol 1e-7, 100 s transient), rounded; the
+        # docs/model.md reference [0.0223797, 0, 0.00264452, -0.461615] holds to 1e-6
+        # (test_simulate.py)
         Stated(
             "[0.0223797, 0, 0.0026445, -0.461615], 0.194144 s",
             "[*sec.points[0], sec.return_times[0]]",
@@ -134,13 +135,34 @@ CHECKS = {
         Stated("k = 4, at 60.1303 m/s", "[four.k, four.params.speed]"),
         Stated("at 60.7896 m/s", "more.special[0].parameter"),
         # the prose under the block
-        Stated("crossing-sliding bifurcation at 44.514706 m/s", "crit.crossing_sliding_speed", prose=True),
-        Stated("critical speed) at 44.445005 m/s, 0.066 m/s", "[crit.speed, crit.speed - crit.hopf_speed]", prose=True),
-        Stated("56.96658 m/s that period-double at 60.12797 m/s", "[asym_fold, pd.parameter]", prose=True),
-        Stated("(dV*/dF_s = -1.566e-4, dV_H/dF_s = +2.308e-4 (m/s)/N)", "[g.static_friction, dvh]", prose=True),
+        Stated(
+            "crossing-sliding bifurcation at 44.514706 m/s",
+            "crit.crossing_sliding_speed",
+            prose=True,
+        ),
+        Stated(
+            "critical speed) at 44.445005 m/s, 0.066 m/s",
+            "[crit.speed, crit.speed - crit.hopf_speed]",
+            prose=True,
+        ),
+        Stated(
+            "56.96658 m/s that period-double at 60.12797 m/s",
+            "[asym_fold, pd.parameter]",
+            prose=True,
+        ),
+        Stated(
+            "(dV*/dF_s = -1.566e-4, dV_H/dF_s = +2.308e-4 (m/s)/N)",
+            "[g.static_friction, dvh]",
+            prose=True,
+        ),
     ],
     LYAPUNOV: [
         Stated("~0, -10.30, -66.2, -227.2", "spec.exponents", approx=0.02),
+        Stated(
+            "the two-orbit (Wolf) estimate there is 0.05 +- 0.04",
+            "[attractor.largest_exponent, attractor.exponent_stderr]",
+            prose=True,
+        ),
     ],
     TUNING: [
         Stated(
@@ -168,16 +190,17 @@ vh_sqrt_lam = np.asarray(study.speed) * np.sqrt(lam)
 fine = jw.conicity_study(p, jnp.linspace(0.07, 0.09, 201))
 i = int(np.argmin(np.asarray(fine.l1)))
 l1_min, lam_min = float(fine.l1[i]), 0.07 + 1e-4 * i
-flat = jw.conicity_study(p.replace(friction_velocity_scale=0.0), jnp.linspace(0.03, 0.06, 301))
+flat = jw.conicity_study(
+    p.replace(friction_velocity_scale=0.0), jnp.linspace(0.03, 0.06, 301)
+)
 s = np.sign(np.asarray(flat.l1))
 (changes,) = np.nonzero(s[1:] != s[:-1])
 assert changes.size == 1
 flat_change = 0.03 + 1e-4 * (changes[0] + 0.5)
 paper_fs = 1200.0  # Newton on V_H(F_s) = 44.4571 m/s, the paper's Hopf speed
+hopf_speed = jax.value_and_grad(lambda q: jw.boundary_hopf(q, guess=44.0).parameter)
 for _ in range(4):
-    value, grad = jax.value_and_grad(lambda q: jw.boundary_hopf(q, guess=44.0).parameter)(
-        p.replace(static_friction=paper_fs)
-    )
+    value, grad = hopf_speed(p.replace(static_friction=paper_fs))
     paper_fs -= (float(value) - 44.4571) / float(grad.static_friction)
 """,
     CYCLES: """
@@ -234,3 +257,157 @@ def test_diagram_block_segments(namespaces):
     segments = ns["diag"].segments()
     assert segments and all(isinstance(w, str) for _, _, w in segments)
     assert segments[0][0] == 55.0 and segments[-1][1] == 58.0
+
+
+def test_reproduction_table_cheap_values():
+    import jaxwheel as jw
+
+    p = jw.WheelsetParams()
+    for fragment, value in (
+        ("| 5.0593666e-5 rad |", jw.boundary_yaw(p)),
+        ("| 44.378799 m/s |", jw.boundary_hopf(p, search=(1.0, 1000.0)).parameter),
+        ("| -0.078 m/s;", jw.boundary_hopf(p, guess=44.0).parameter - 44.4571),
+        (
+            "| 44.332934 m/s |",
+            jw.boundary_hopf(
+                p.replace(static_friction=1000.0, kinetic_friction=1200.0), guess=44.0
+            ).parameter,
+        ),
+    ):
+        Stated(fragment, "v", prose=True).check("", {"v": value})
+
+
+@pytest.mark.slow
+def test_main_job_numbers():
+    # the main job exactly as `jaxwheel diagram` runs it (defaults); the README's
+    # statements about the figure and the cascade row of the reproduction table
+    import jaxwheel as jw
+
+    values = np.linspace(35.0, 65.0, 241)
+    diag = jw.diagram(jw.WheelsetParams(), values, progress=False)
+    up = diag.segments(diag.directions.index("up"))
+    down = diag.segments(diag.directions.index("down"))
+    leave = next(a for a, _, w in up if a > 44.0 and w != "stationary")
+    lowest = next(a for a, _, w in down if w == "symmetric period-1")
+    ns = next(a for a, _, w in up if a > 50.0 and w != "symmetric period-1")
+    periods = {}
+    for a, b, w in up:
+        for k in (4, 8, 16):
+            if w == f"asymmetric period-{k}" and a < 62.0:
+                periods.setdefault(k, []).append((a, b))
+    last16 = max(b for _, b in periods[16])
+    aperiodic = next(a for a, _, w in up if a > last16 and w == "undecided")
+    ns_ = {
+        "leave": leave,
+        "lowest": lowest,
+        "ns": ns,
+        "p4": periods[4][0][0],
+        "p8": periods[8][0][0],
+        "p16": periods[16][0][0],
+        "aperiodic": aperiodic,
+    }
+    for stated in MAIN_JOB:
+        stated.check("", ns_)
+
+
+# the README's statements about the main job's figure (test_main_job_numbers)
+MAIN_JOB = [
+    Stated(
+        "the up sweep leaves the stationary state only at 49.875 m/s", "leave", True
+    ),
+    Stated("the down sweep keeps the cycle down to 44.75 m/s", "lowest", prose=True),
+    Stated("torus from 56.25 m/s", "ns", prose=True),
+    Stated("period-4 from 60.125", "p4", prose=True),
+    Stated("period-8 from 60.75", "p8", prose=True),
+    Stated("period-16 at 61.625", "p16", prose=True),
+    Stated("aperiodic from 61.75", "aperiodic", prose=True),
+]
+
+# Every decimal number in the README's prose and tables (outside the blocks, whose
+# comments CHECKS covers) and where it is asserted: "here" (a Stated check of this
+# file), "tests/FILE::TEST" (that test's source contains the number), or why it is not
+# a computed result of the library.
+HERE = "here"
+INPUT = "an input (initial state, grid, speed or conicity range), not a result"
+PAPER = "the paper's value, quoted"
+MEASURED = "a performance measurement (benchmarks/README.md), not a library result"
+STUDY = (
+    "the up-sweep study (README: why the hysteresis is as wide as it is), measured "
+    "once at rounding level; docs/upsweep_study.py reproduces it (minutes)"
+)
+README_NUMBERS = {
+    "0.01": INPUT,
+    "0.001": INPUT,
+    "0.6": INPUT,
+    "0.02": INPUT,
+    "0.125": INPUT,
+    "56.9": INPUT,
+    "56.90": INPUT,
+    "60.3": INPUT,
+    "3.20": "an equation number (Kuznetsov eq. 3.20)",
+    "44.4571": PAPER,
+    "1.3738e10": PAPER,
+    "56.2": PAPER,
+    "0.72": MEASURED,
+    "0.91": MEASURED,
+    "4.5": MEASURED,
+    "5.05937e-5": "tests/test_model.py::test_boundary_yaw_reference",
+    "44.3329": "tests/test_hopf.py::test_boundary_hopf_reference_values",
+    "123.72": "tests/test_hopf.py::REFERENCE_SPEED",  # test_conicity_sweep
+    "0.00264452": "tests/test_simulate.py::test_model_reference_cycle_at_50",
+    "0.194144": "tests/test_simulate.py::test_model_reference_cycle_at_50",
+    "-0.461615": "tests/test_simulate.py::test_model_reference_cycle_at_50",
+    "0.0223797": "tests/test_simulate.py::test_model_reference_cycle_at_50",
+    "44.5": STUDY,
+    "44.125": STUDY,
+    "0.8e-7": STUDY,
+    "1.5e-7": STUDY,
+    "1.5e-6": STUDY,
+    "47.5": STUDY,
+    "1.6e-7": STUDY,
+    "4.7e-7": STUDY,
+    "4.7e-6": STUDY,
+    "49.375": STUDY,
+    "49.5": STUDY,
+    "52.75": STUDY,
+    "2.8e-8": STUDY,
+    "4.1e-8": STUDY,
+    "52.5": STUDY,
+    "48.25": STUDY,
+    "47.375": STUDY,
+    "1.8e-5": STUDY,
+    "3.2e-6": STUDY,
+    "1.8e-6": STUDY,
+    "5.6e-7": STUDY,
+    "56.235735": "tests/test_periodic.py::test_neimark_sacker_against_brute_force",
+    "0.44821": "tests/test_periodic.py::test_neimark_sacker_against_brute_force",
+}
+
+
+def _covered_here() -> set[str]:
+    stated = [s for checks in CHECKS.values() for s in checks] + MAIN_JOB
+    out = {n.lstrip("~") for s in stated for n in numbers(s.fragment)}
+    return out | {"5.0593666e-5", "44.378799", "-0.078", "44.332934"}
+
+
+def _test_source(reference: str) -> str:
+    file, _, name = reference.partition("::")
+    tree = ast.parse((ROOT / file).read_text())
+    for node in tree.body:  # a test function, or a module constant tests use
+        targets = [getattr(t, "id", None) for t in getattr(node, "targets", [])]
+        if getattr(node, "name", None) == name or name in targets:
+            return ast.get_source_segment((ROOT / file).read_text(), node)
+    raise AssertionError(f"{reference} does not exist")
+
+
+def test_every_readme_number_is_asserted():
+    prose = re.sub(r"^```.*?^```", "", README, flags=re.S | re.M)
+    here = _covered_here()
+    missing = []
+    for text in dict.fromkeys(DECIMAL.findall(prose)):
+        where = README_NUMBERS.get(text, HERE if text in here else None)
+        if where is None:
+            missing.append(text)
+        elif where.startswith("tests/"):
+            assert text in _test_source(where), f"{text}: not in {where}"
+    assert not missing, f"README numbers no test asserts: {missing}"
