@@ -1,6 +1,6 @@
 """Regenerate every figure README.md shows, from the current code.
 
-    python docs/make_figures.py            # all of them (about 10 minutes on 2 cores)
+    python docs/make_figures.py            # all of them (the main job and 7 notebooks)
     python docs/make_figures.py diagram 03 # only the main diagram and notebook 03
     python docs/make_figures.py --list     # what each target writes
 

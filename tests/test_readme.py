@@ -375,6 +375,7 @@ README_NUMBERS = {
     "52.5": STUDY,
     "48.25": STUDY,
     "47.375": STUDY,
+    "45.625": STUDY,
     "1.8e-5": STUDY,
     "3.2e-6": STUDY,
     "1.8e-6": STUDY,
