@@ -363,6 +363,7 @@ README_NUMBERS = {
     "47.5": STUDY,
     "49.5": STUDY,
     "52.75": STUDY,
+    "49.75": STUDY,
     "6.8e-8": STUDY,
     "9.6e-8": STUDY,
     "1.15e-7": STUDY,
