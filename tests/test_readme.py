@@ -112,7 +112,7 @@ CHECKS = {
     ],
     DIAGRAM: [],
     HOPF: [
-        Stated("B(V) = 0: 44.3788 m/s", "hopf.parameter"),
+        Stated("44.3788 m/s", "hopf.parameter"),
         Stated("0.0588", "l1"),
         Stated("2.308e-4 (m/s)/N", "dv.static_friction"),
         # the prose under the block
@@ -317,9 +317,9 @@ MAIN_JOB = [
     ),
     Stated("the down sweep keeps the cycle down to 44.75 m/s", "lowest", prose=True),
     Stated("torus from 56.25 m/s", "ns", prose=True),
-    Stated("period-4 from 60.125", "p4", prose=True),
-    Stated("period-8 from 60.75", "p8", prose=True),
-    Stated("period-16 at 61.625", "p16", prose=True),
+    Stated("period-4 from 60.125", "[4, p4]", prose=True),
+    Stated("period-8 from 60.75", "[8, p8]", prose=True),
+    Stated("period-16 at 61.625", "[16, p16]", prose=True),
     Stated("aperiodic from 61.75", "aperiodic", prose=True),
 ]
 
