@@ -159,7 +159,7 @@ CHECKS = {
     LYAPUNOV: [
         Stated("~0, -10.30, -66.2, -227.2", "spec.exponents", approx=0.02),
         Stated(
-            "the two-orbit (Wolf) estimate there is 0.05 +- 0.04",
+            "there is 0.034 +- 0.058",
             "[attractor.largest_exponent, attractor.exponent_stderr]",
             prose=True,
         ),
@@ -412,3 +412,12 @@ def test_every_readme_number_is_asserted():
         elif where.startswith("tests/"):
             assert text in _test_source(where), f"{text}: not in {where}"
     assert not missing, f"README numbers no test asserts: {missing}"
+
+
+def test_lyapunov_block_describes_the_torus(namespaces):
+    # the block's `# "asymmetric quasi-periodic (invariant closed curve); ..."`
+    text = namespaces(LYAPUNOV)["attractor"].describe()
+    assert text.startswith("asymmetric quasi-periodic (invariant closed curve)")
+    assert '"asymmetric quasi-periodic (invariant closed curve); ..."' in block(
+        LYAPUNOV
+    )
