@@ -69,8 +69,9 @@ class Stated:
     approx: float = 0.0  # absolute tolerance of the numbers written "~x"
 
     def check(self, source: str, namespace: dict):
-        if self.prose:
-            assert self.fragment in README, f"README no longer says {self.fragment!r}"
+        if self.prose:  # across line breaks
+            said = " ".join(self.fragment.split()) in " ".join(README.split())
+            assert said, f"README no longer says {self.fragment!r}"
         else:
             comments = [line.partition("#")[2] for line in source.splitlines()]
             assert any(self.fragment in c for c in comments), (
@@ -313,7 +314,9 @@ def test_main_job_numbers():
 # the README's statements about the main job's figure (test_main_job_numbers)
 MAIN_JOB = [
     Stated(
-        "the up sweep leaves the stationary state only at 49.875 m/s", "leave", True
+        "the up sweep leaves the stationary state only at 49.875 m/s",
+        "leave",
+        prose=True,
     ),
     Stated("the down sweep keeps the cycle down to 44.75 m/s", "lowest", prose=True),
     Stated("torus from 56.25 m/s", "ns", prose=True),
