@@ -290,7 +290,9 @@ def test_main_job_numbers():
     down = diag.segments(diag.directions.index("down"))
     leave = next(a for a, _, w in up if a > 44.0 and w != "stationary")
     lowest = next(a for a, _, w in down if w == "symmetric period-1")
-    ns = next(a for a, _, w in up if a > 50.0 and w != "symmetric period-1")
+    # the torus: the first verdict after the (first) symmetric period-1 range
+    words = [w for _, _, w in up]
+    ns = up[words.index("symmetric period-1") + 1][0]
     periods = {}
     for a, b, w in up:
         for k in (4, 8, 16):
@@ -314,7 +316,7 @@ def test_main_job_numbers():
 # the README's statements about the main job's figure (test_main_job_numbers)
 MAIN_JOB = [
     Stated(
-        "the up sweep leaves the stationary state only at 49.875 m/s",
+        "the up sweep leaves the stationary state only at 52.5 m/s",
         "leave",
         prose=True,
     ),
@@ -322,8 +324,8 @@ MAIN_JOB = [
     Stated("torus from 56.25 m/s", "ns", prose=True),
     Stated("period-4 from 60.125", "[4, p4]", prose=True),
     Stated("period-8 from 60.75", "[8, p8]", prose=True),
-    Stated("period-16 at 61.625", "[16, p16]", prose=True),
-    Stated("aperiodic from 61.75", "aperiodic", prose=True),
+    Stated("period-16 at 61.5", "[16, p16]", prose=True),
+    Stated("aperiodic from 61.625", "aperiodic", prose=True),
 ]
 
 # Every decimal number in the README's prose and tables (outside the blocks, whose
@@ -348,6 +350,8 @@ README_NUMBERS = {
     "56.90": INPUT,
     "60.3": INPUT,
     "3.20": "an equation number (Kuznetsov eq. 3.20)",
+    "-3.3": "Dopri5's stability region on the real axis (Hairer & Wanner II, IV.2)",
+    "2.4e6": MEASURED,
     "44.4571": PAPER,
     "1.3738e10": PAPER,
     "56.2": PAPER,
