@@ -247,8 +247,9 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
             section=None,
             max_steps=sh.max_steps,
             max_events=sh.max_steps,
-            throw=True,
+            throw=False,
             t0=0.0,
+            check=False,  # hunting_cycle checked them
         )
         x = lanes.section_points[0, 0]
         guess = jnp.where(jnp.isfinite(x), x, 0.0)[_Z]

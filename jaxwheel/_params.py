@@ -232,6 +232,22 @@ def check_params(params: WheelsetParams) -> WheelsetParams:
     ```
     """
     names = tuple(_RULES)
+    leaves = [getattr(params, name) for name in names]
+    if not any(isinstance(v, jax.core.Tracer) for v in leaves):
+        # concrete: a plain error now, and no host callback in the caller's kernel
+        # (JAX does not write a kernel holding one to the compilation cache)
+        for name, v in zip(names, leaves):
+            v = np.asarray(v)
+            bad = ~np.isfinite(v) | (
+                (v <= 0) if _RULES[name] == "positive" else (v < 0)
+            )
+            if np.any(bad):
+                relation = "> 0" if _RULES[name] == "positive" else ">= 0"
+                raise ValueError(
+                    f"invalid WheelsetParams.{name}: must be finite and {relation}, "
+                    f"got {v}."
+                )
+        return params
     flags = []
     for name in names:
         v = getattr(params, name)

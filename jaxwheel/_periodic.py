@@ -119,7 +119,9 @@ def run_lane(x0, params, t_end, transient, num_target, solver, opts):
     Filippov rules), stopping at `t_end` or after `num_target` section points
     recorded from `transient` on."""
     one = lambda v, dtype=x0.dtype: jnp.reshape(jnp.asarray(v, dtype), (1,))  # noqa: E731
-    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None])
+    # the entries (periodic_orbit, hunting_cycle, ...) checked the parameters: no
+    # runtime check here, so the shooting kernels hold no host callback (cacheable)
+    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None], check=False)
     lanes = run_lanes(
         system,
         flat_x0,

@@ -87,15 +87,20 @@ def _run_section(
     max_events,
     throw,
     t0=0.0,
+    check=True,
 ):
+    """The paper's (or a general) section run of `poincare` and `return_map`.
+    `check=False` (inside a library kernel whose entry checked its inputs) adds no
+    runtime checks, so the kernel holds no host callback and can be cached."""
     _check_tolerances(rtol, atol)
     _check_positive_int("n_points", n_points)
     _check_positive_int("max_steps", max_steps)
     _check_positive_int("max_events", max_events)
     transient = _check_time("transient", transient, low=0.0, allow_equal=True)
     t_max = _check_time("t_max", t_max, low=t0)
-    x0 = _check_state(x0, throw=throw)
-    batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0)
+    if check:
+        x0 = _check_state(x0, throw=throw)
+    batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0, check=check)
     opts = _Options(
         rtol=float(rtol),
         atol=float(atol),

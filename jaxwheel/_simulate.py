@@ -132,7 +132,9 @@ def maybe_throw(result: RESULTS, token, throw: bool):
     )
 
 
-def broadcast_inputs(params: WheelsetParams | AbstractFilippovSystem, x0):
+def broadcast_inputs(
+    params: WheelsetParams | AbstractFilippovSystem, x0, *, check: bool = True
+):
     """Broadcast parameters and states to a common batch shape, flattened to lanes.
 
     **Returns:** `(batch, n, system, flat_x0, system_per_lane)`: a wheelset's
@@ -143,7 +145,8 @@ def broadcast_inputs(params: WheelsetParams | AbstractFilippovSystem, x0):
         batch = x0.shape[:-1]
         n = int(np.prod(batch, dtype=int))
         return batch, n, params, x0.reshape(n, 4), False
-    params = check_params(params)
+    if check:
+        params = check_params(params)
     batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
     n = int(np.prod(batch, dtype=int))
     flat_params = jax.tree_util.tree_map(
