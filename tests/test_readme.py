@@ -353,6 +353,7 @@ README_NUMBERS = {
     "-3.3": "Dopri5's stability region on the real axis (Hairer & Wanner II, IV.2)",
     "2.4e6": MEASURED,
     "44.4571": PAPER,
+    "0.5": PAPER,  # its renormalisation interval [s]
     "1.3738e10": PAPER,
     "56.2": PAPER,
     "0.72": MEASURED,
@@ -366,6 +367,9 @@ README_NUMBERS = {
     "-0.461615": "tests/test_simulate.py::test_model_reference_cycle_at_50",
     "0.0223797": "tests/test_simulate.py::test_model_reference_cycle_at_50",
     "44.5": STUDY,
+    "2.81e-8": STUDY,
+    "5.21e-8": STUDY,
+    "49.875": STUDY,
     "44.125": STUDY,
     "47.5": STUDY,
     "49.5": STUDY,
