@@ -166,6 +166,16 @@ def _run_classify(args) -> int:
     return FAILED if failed else 0
 
 
+def _add_interval(p) -> None:
+    p.add_argument(
+        "--interval",
+        type=finite_float,
+        default=None,
+        help="renormalisation interval [s] (default: chosen from a pilot run so "
+        "that every exponent is resolved)",
+    )
+
+
 def register(subparsers) -> None:
     """Add the `lyapunov` and `classify` subcommands to `subparsers`."""
     p = subparsers.add_parser(
@@ -179,13 +189,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--transient", type=finite_float, default=100.0, help="time before [s]"
     )
-    p.add_argument(
-        "--interval",
-        type=finite_float,
-        default=None,
-        help="renormalisation interval [s] (default: chosen from a pilot run so "
-        "that every exponent is resolved)",
-    )
+    _add_interval(p)
     _add_tolerances(p)
     add_limits(p, 1_000_000, 4096, "per renormalisation interval")
     p.set_defaults(func=_run_lyapunov)
@@ -209,13 +213,7 @@ def register(subparsers) -> None:
         default=100.0,
         help="averaging time of the exponent [s]",
     )
-    p.add_argument(
-        "--interval",
-        type=finite_float,
-        default=None,
-        help="renormalisation interval [s] (default: chosen from a pilot run so "
-        "that every exponent is resolved)",
-    )
+    _add_interval(p)
     _add_tolerances(p)
     add_limits(p, 10_000_000, 10_000_000, "of the section run")
     p.set_defaults(func=_run_classify)
