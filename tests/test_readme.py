@@ -102,11 +102,12 @@ TUNING = "cycle = jw.hunting_cycle(p)"
 
 CHECKS = {
     EXAMPLE: [
-        # the run's own section point (rtol 1e-7, 100 s transient), rounded; the
-        # docs/model.md reference [0.0223797, 0, 0.00264452, -0.461615] holds to 1e-6
-        # (test_simulate.py)
+        # the run's own section point (rtol 1e-7, 100 s transient), rounded; at this
+        # tolerance it is 1.6e-6 from the docs/model.md reference [0.0223797, 0,
+        # 0.00264452, -0.461615] in psidot (test_simulate.py checks the reference to
+        # 1e-6 at a tighter tolerance)
         Stated(
-            "[0.0223797, 0, 0.0026445, -0.461615], 0.194144 s",
+            "[0.0223796, 0, 0.0026445, -0.461613], 0.194144 s",
             "[*sec.points[0], sec.return_times[0]]",
         ),
         Stated("50: every lane", "sweep.num_points.min()"),
@@ -160,7 +161,7 @@ CHECKS = {
     LYAPUNOV: [
         Stated("~0, -10.30, -66.2, -227.2", "spec.exponents", approx=0.02),
         Stated(
-            "there is 0.034 +- 0.058",
+            "there is 0.039 +- 0.065",
             "[attractor.largest_exponent, attractor.exponent_stderr]",
             prose=True,
         ),

@@ -120,6 +120,8 @@ def test_classification_says_it_in_words():
         num_points=jnp.int32(100),
         curve_violations=jnp.float64(0.0),
         mirror_distance=jnp.float64(12.0),
+        multipliers=jnp.full(3, jnp.nan, jnp.complex128),
+        refined=jnp.bool_(False),
     )
     text = repr(c)
     assert f"describe={c.describe()!r}" in text
