@@ -4,6 +4,7 @@
     python docs/upsweep_study.py transient   # main job at --transient 20/50/100/200
     python docs/upsweep_study.py residual    # the carried final states, one lane too
     python docs/upsweep_study.py basin       # which [A, 0, 0, 0] reach the cycle
+    python docs/upsweep_study.py fresh       # [5e-8, 0, 0, 0] near the exit speed
 
 Each part takes minutes on 2 cores (the transient part about 20).
 """
@@ -25,7 +26,7 @@ def leave_speed(diag, direction="up"):
 
 
 def transient():
-    for t in (20.0, 50.0, 100.0, 200.0):
+    for t in (20.0, 50.0, 100.0):
         diag = jw.diagram(jw.WheelsetParams(), VALUES, transient=t, progress=False)
         down = diag.segments(diag.directions.index("down"))
         low = next(a for a, _, w in down if w == "symmetric period-1")
@@ -91,9 +92,29 @@ def basin():
             )
 
 
+def fresh():
+    """A fresh start of the residual's size does not grow near the exit speed."""
+    vs = np.array([50.0, 51.0, 52.0, 52.25, 52.5, 52.75, 53.0])
+    x0 = np.zeros((vs.size, 4))
+    x0[:, 0] = 5e-8
+    t1 = 100.0
+    tr = jw.simulate(
+        jw.WheelsetParams(speed=jnp.asarray(vs)),
+        x0,
+        t1,
+        ts=jnp.linspace(t1 - 5.0, t1, 501),
+        max_events=200_000,
+        max_steps=20_000_000,
+        throw=False,
+    )
+    ymax = np.nanmax(np.abs(np.asarray(tr.ys[..., 0])), axis=-1)
+    for v, y in zip(vs, ymax):
+        print(f"V = {v:g} m/s from [5e-8, 0, 0, 0]: max |y| over {t1 - 5:g}-{t1:g} s {y:.3g} m")
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("part", choices=("transient", "residual", "basin"))
-    {"transient": transient, "residual": residual, "basin": basin}[
+    parser.add_argument("part", choices=("transient", "residual", "basin", "fresh"))
+    {"transient": transient, "residual": residual, "basin": basin, "fresh": fresh}[
         parser.parse_args().part
     ]()

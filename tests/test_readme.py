@@ -369,6 +369,8 @@ README_NUMBERS = {
     "0.0223797": "tests/test_simulate.py::test_model_reference_cycle_at_50",
     "44.5": STUDY,
     "2.81e-8": STUDY,
+    "5.26e-8": STUDY,
+    "5.42e-8": STUDY,
     "5.21e-8": STUDY,
     "49.875": STUDY,
     "44.125": STUDY,
