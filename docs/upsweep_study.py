@@ -109,7 +109,7 @@ def fresh():
     )
     ymax = np.nanmax(np.abs(np.asarray(tr.ys[..., 0])), axis=-1)
     for v, y in zip(vs, ymax):
-        print(f"V = {v:g} m/s from [5e-8, 0, 0, 0]: max |y| over {t1 - 5:g}-{t1:g} s {y:.3g} m")
+        print(f"V = {v:g} m/s from [5e-8, 0, 0, 0]: max |y| at the end {y:.3g} m")
 
 
 if __name__ == "__main__":
