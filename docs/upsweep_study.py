@@ -70,22 +70,27 @@ def residual():
     )
 
 
+def final_amplitude(speeds, x0, t1):
+    """max |y| over the last 5 s of a run to `t1` from each `x0` at each speed."""
+    tr = jw.simulate(
+        jw.WheelsetParams(speed=jnp.asarray(speeds)),
+        x0,
+        t1,
+        ts=jnp.linspace(t1 - 5.0, t1, 501),
+        max_events=200_000,
+        max_steps=20_000_000,
+        throw=False,
+    )
+    return np.nanmax(np.abs(np.asarray(tr.ys[..., 0])), axis=-1)
+
+
 def basin():
     amps = np.logspace(-8, -2, 25)
     x0 = np.zeros((amps.size, 4))
     x0[:, 0] = amps
     for t1 in (70.0, 270.0):
         for v in (45.0, 46.0, 48.0, 50.0):
-            tr = jw.simulate(
-                jw.WheelsetParams(speed=jnp.full(amps.size, v)),
-                x0,
-                t1,
-                ts=jnp.linspace(t1 - 5.0, t1, 501),
-                max_events=200_000,
-                max_steps=20_000_000,
-                throw=False,
-            )
-            ymax = np.nanmax(np.abs(np.asarray(tr.ys[..., 0])), axis=-1)
+            ymax = final_amplitude(np.full(amps.size, v), x0, t1)
             first = amps[np.argmax(ymax > 1e-3)] if np.any(ymax > 1e-3) else None
             print(
                 f"V = {v:g} m/s, {t1:g} s: smallest A reaching the cycle {first:.2g} m"
@@ -97,18 +102,7 @@ def fresh():
     vs = np.array([50.0, 51.0, 52.0, 52.25, 52.5, 52.75, 53.0])
     x0 = np.zeros((vs.size, 4))
     x0[:, 0] = 5e-8
-    t1 = 100.0
-    tr = jw.simulate(
-        jw.WheelsetParams(speed=jnp.asarray(vs)),
-        x0,
-        t1,
-        ts=jnp.linspace(t1 - 5.0, t1, 501),
-        max_events=200_000,
-        max_steps=20_000_000,
-        throw=False,
-    )
-    ymax = np.nanmax(np.abs(np.asarray(tr.ys[..., 0])), axis=-1)
-    for v, y in zip(vs, ymax):
+    for v, y in zip(vs, final_amplitude(vs, x0, 100.0)):
         print(f"V = {v:g} m/s from [5e-8, 0, 0, 0]: max |y| at the end {y:.3g} m")
 
 

@@ -53,22 +53,31 @@ def _check_time(name, value, *, low=None, allow_equal=False):
     return value
 
 
+def _real_array(name, value):
+    """`value` as a NumPy array of real numbers, or `None` if it is traced; a
+    ValueError naming `name` for anything else (strings, objects)."""
+    try:
+        array = np.asarray(value)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be an array of numbers: {error}") from error
+    if array.dtype.kind not in "biuf":
+        raise ValueError(
+            f"{name} must be an array of real numbers, got dtype {array.dtype} "
+            f"({np.ravel(array)[:4].tolist()}...)."
+        )
+    return array
+
+
 def _check_state(x0, name="x0", size=4, *, throw=True):
     """Shape, dtype and finiteness of initial states. With `throw=False` a non-finite
     lane is left to the loop, which marks it `nonfinite_state` (the others run)."""
-    try:
-        value = np.asarray(x0)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+    value = _real_array(name, x0)
+    if value is None:
         if throw:
             x0 = eqx.error_if(x0, ~jnp.all(jnp.isfinite(x0)), f"{name} must be finite.")
         return x0
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be an array of numbers: {error}") from error
-    if value.dtype.kind not in "biuf":
-        raise ValueError(
-            f"{name} must be an array of real numbers, got dtype {value.dtype} "
-            f"({np.ravel(value)[:4].tolist()}...)."
-        )
     if value.shape[-1:] != (size,):
         raise ValueError(
             f"{name} must have a last axis of size {size}, got shape {value.shape}."
@@ -90,14 +99,14 @@ def _check_save_times(ts, t0, t1, dtype):
     """Save times as a 1-D array, finite, strictly increasing, inside [t0, t1]."""
     if ts is None:
         return jnp.zeros((0,), dtype)
-    _check_state(ts, "ts", size=np.shape(ts)[-1] if np.ndim(ts) else -1)
+    if np.ndim(ts) != 1:
+        raise ValueError(f"ts must be one-dimensional, got shape {np.shape(ts)}.")
+    concrete = _real_array("ts", ts)
     save_ts = jnp.asarray(ts, dtype=dtype)
-    if save_ts.ndim != 1:
-        raise ValueError(f"ts must be one-dimensional, got shape {save_ts.shape}.")
-    try:
-        concrete = np.asarray(save_ts)
-    except jax.errors.TracerArrayConversionError:
+    if concrete is None:
         return save_ts
+    if not np.all(np.isfinite(concrete)):
+        raise ValueError(f"ts must be finite, got {concrete}.")
     if concrete.size and (
         np.any(np.diff(concrete) <= 0) or concrete[0] < t0 or concrete[-1] > t1
     ):

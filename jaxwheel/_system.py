@@ -136,7 +136,9 @@ def _field_spectral_radius(system, x, squarings: int = 10):
     n = len(x)
 
     def field(v):
-        return jnp.stack(system.field(tuple(v[i] for i in range(n)), 1.0 + 0 * v[0]))
+        return jnp.stack(
+            system.field(tuple(v[i] for i in range(n)), jnp.ones_like(v[0]))
+        )
 
     a = jax.jacfwd(field)(jnp.stack(x))
     log_rho = jnp.zeros((), a.dtype)
