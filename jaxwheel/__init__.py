@@ -39,6 +39,8 @@ from ._continuation import (  # noqa: E402
 from ._critical import (  # noqa: E402
     critical_speed as critical_speed,
     CriticalSpeed as CriticalSpeed,
+    CriticalSpeedResult as CriticalSpeedResult,
+    FoldSearch as FoldSearch,
 )
 from ._diagram import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,

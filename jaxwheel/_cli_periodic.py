@@ -52,8 +52,7 @@ def _pairs(values):
 def _run_critical(args) -> int:
     import equinox as eqx
 
-    from ._critical import critical_speed
-    from ._periodic import CycleContinuation
+    from ._critical import critical_speed, CriticalSpeedResult, FoldSearch
     from .cli import refuse_sets
 
     refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")
@@ -67,10 +66,12 @@ def _run_critical(args) -> int:
             x0=x0,
             transient=args.transient,
             hopf=not args.no_hopf,
-            continuation=CycleContinuation(shooting=_shooting(args)),
+            search=FoldSearch(shooting=_shooting(args)),
         )
     except (RuntimeError, eqx.EquinoxRuntimeError) as e:
         return _fail("critical-speed", str(e))
+    if cs.result != CriticalSpeedResult.successful:
+        return _fail("critical-speed", CriticalSpeedResult[cs.result])
     state = np.asarray(cs.state)
     payload = {
         "critical_speed": float(cs.speed),
@@ -226,15 +227,17 @@ def register(subparsers) -> None:
         aliases=["critical"],
         help="nonlinear critical speed: the fold of the hunting-cycle branch",
         description="Simulate to the hunting cycle at --start-speed, continue it "
-        "down in speed to the fold of the branch (the lowest speed at which hunting "
-        "exists) and report it with the cycle there and the Hopf speed B(V) = 0.",
+        "down in amplitude to the fold of the branch (the lowest speed at which "
+        "hunting exists), locate the fold by its defining system and report it with "
+        "the cycle there and the Hopf speed B(V) = 0.",
     )
     crit.add_argument(
         "--start-speed",
         type=float,
-        default=50.0,
+        default=None,
         metavar="V",
-        help="speed where the hunting cycle is first found by simulation [m/s]",
+        help="speed where the hunting cycle is first found by simulation [m/s] "
+        "(default: 1.125 times the Hopf speed, 50 m/s at the default parameters)",
     )
     crit.add_argument("--no-hopf", action="store_true", help="skip B(V) = 0")
     _common(crit)

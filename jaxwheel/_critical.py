@@ -6,74 +6,160 @@ subcritical Hopf point folds back to lower speeds before it becomes the stable
 hunting cycle. The speed of that fold of cycles is the nonlinear critical speed, the
 one that matters for running safety (True, *Multiple attractors and critical
 parameters and how to find them numerically: the right, the wrong and the gambling
-way*, Vehicle System Dynamics 51, 2013). It is found here by continuing the hunting
-cycle down in speed from a high speed (where simulation reaches it) until the branch
-turns.
+way*, Vehicle System Dynamics 51, 2013).
 
-**Derivatives.** At a fold $(z^*, V^*)$ of $F(z, V; p) = P(z; V, p) - z = 0$, the
-matrix $F_z$ is singular with left null vector $w$. Differentiating
-$F(z^*(p), V^*(p); p) = 0$ and multiplying by $w^T$ eliminates $z^{*\prime}$:
+**The defining system.** Along the branch of cycles $F(z, \mu) = P(z; \mu) - z = 0$
+($z = (y, \psi, \dot\psi)$ on the section, $\mu$ the speed), parametrised by the
+cycle's amplitude $a = y$ at the section, $\mu(a)$ is smooth through the fold, where
+the branch turns:
 
-$$\frac{\partial V^*}{\partial p} = -\frac{w^T F_p}{w^T F_V},$$
+$$F(a, \psi, \dot\psi, \mu) = 0, \qquad g(a) = \frac{\mathrm{d}\mu}{\mathrm{d}a}
+  = 0,\qquad
+  \begin{bmatrix} F_\psi & F_{\dot\psi} & F_\mu\end{bmatrix}
+  \begin{bmatrix} \psi' \\ \dot\psi' \\ \mu'\end{bmatrix} = -F_a .$$
 
-the implicit-function derivative of the fold's defining system
-$\{F = 0,\ F_z v = 0\}$ in its speed component, which needs first derivatives of the
-return map only (forward mode through the event-driven flow). It is attached to the
-critical speed with `jax.custom_jvp`, so `jax.grad` and `jax.jvp` of
-`critical_speed(p).speed` work (outside `jit`).
+$g = 0$ is the fold condition: it says that $F_z = D_zP - I$ is singular with its
+null vector $(1, \psi', \dot\psi')$ (a bordered form of the null-vector system,
+bordered by $e_y$), and it needs first derivatives of the map only. The system is
+solved in JAX by the damped Newton of `jaxwheel._shooting` at fixed $a$ inside a
+safeguarded secant (Illinois) iteration on $g(a)$, started from a robust predictor:
+the hunting cycle found by simulation at a speed above the Hopf speed and continued
+in $a$ (geometric steps, each corrected by the same Newton, predicted along the
+tangent) until $g$ changes sign. The crossing-sliding point on the way (the signed
+arrival margin $\min(sR - F_s)/F_s$ through zero: stick segments appear) is located
+the same way. Where the branch reaches a small amplitude without turning, there is no
+fold (a supercritical Hopf point): the result says so with a code and NaN.
+
+**Derivatives.** At the fold $\mu^*(p) = \mu(a^*(p); p)$ with
+$\partial\mu/\partial a = 0$, so (envelope theorem)
+
+$$\frac{\mathrm{d}\mu^*}{\mathrm{d}p} = \frac{\partial\mu}{\partial p}\Big|_a
+  = -\left(\begin{bmatrix} F_\psi & F_{\dot\psi} & F_\mu\end{bmatrix}^{-1} F_p
+  \right)_3,$$
+
+which equals $-w^TF_p/w^TF_\mu$ with $w$ the left null vector of $F_z$. It is
+attached with `jax.custom_jvp` (linear in the parameter tangent), so `jax.jit`,
+`jax.vmap`, `jax.grad` and `jax.jacfwd` of `critical_speed(p).speed` all work.
 """
 
-import concurrent.futures
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
-from jaxtyping import Array, ArrayLike, Complex, Float
+from jaxtyping import Array, ArrayLike, Complex, Float, Int, PyTree
 
+from ._autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._hopf import boundary_hopf
-from ._params import check_params, field_names, WheelsetParams
-from ._periodic import (
-    _as_float_leaves,
-    _evaluate,
-    _lens_direction,
-    continue_cycles,
-    CycleBifurcation,
-    CycleContinuation,
-    periodic_orbit,
-    PeriodicOrbit,
-    Shooting,
-    ShootingResult,
-)
+from ._params import check_params, WheelsetParams
+from ._poincare import _run_section, section_state
 from ._repr import pretty_repr
+from ._shooting import at, measure, newton, NewtonSolution, Shooting
+from ._system import AbstractFilippovSystem
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched
+_START_FACTOR = 1.125  # default start: 1.125 V_H (50 m/s at the default parameters)
+_Z = np.array([0, 2, 3])
 
 
 def _speed(p):
     return p.speed
 
 
+class CriticalSpeedResult(eqx.Enumeration):
+    """Outcome of [`jaxwheel.critical_speed`][] (the `result` field)."""
+
+    successful = ""
+    no_fold = (
+        "The cycle branch reached `FoldSearch.min_amplitude` times its start amplitude "
+        "without turning: no fold of cycles (a supercritical Hopf point, or a fold at "
+        "a smaller amplitude)."
+    )
+    start_failed = (
+        "No cycle was found at the start (the motion decays to the stuck state, or "
+        "Newton did not converge): start at another speed or from another state."
+    )
+    continuation_failed = (
+        "The continuation in amplitude failed: Newton did not converge even with the "
+        "smallest step (the branch may end, e.g. in a grazing, or turn in amplitude)."
+    )
+    max_points = "The continuation reached `FoldSearch.max_points` points."
+    hopf_failed = (
+        "The Hopf speed was not found, and the default start speed is a multiple of it."
+    )
+
+
+@pretty_repr
+class FoldSearch(eqx.Module):
+    r"""How [`jaxwheel.critical_speed`][] finds the fold (module docstring).
+
+    **Arguments:**
+
+    - `ratio`: the first amplitude step, $a_{j+1} = a_j\cdot$`ratio` (in (0, 1)).
+    - `min_ratio`, `max_ratio`: the step adapts in between (halved in $\log a$ after
+        a failed correction, grown by 1.5 after one of at most 3 Newton steps).
+    - `min_amplitude`: the search stops (no fold) below this fraction of the start
+        amplitude.
+    - `max_points`: continuation points at most.
+    - `locate_rtol`: the fold's amplitude is located to this relative tolerance
+        (the speed, quadratic in it there, to about its square).
+    - `max_locate_steps`: iterations of each location (fold, crossing-sliding).
+    - `shooting`: the integrator and Newton options ([`jaxwheel.Shooting`][]).
+    """
+
+    ratio: float = 0.7
+    min_ratio: float = 0.999
+    max_ratio: float = 0.5
+    min_amplitude: float = 1e-3
+    max_points: int = 400
+    locate_rtol: float = 1e-9
+    max_locate_steps: int = 60
+    shooting: Shooting = Shooting()
+
+    def __check_init__(self):
+        if not (0 < self.max_ratio <= self.ratio <= self.min_ratio < 1):
+            raise ValueError(
+                "FoldSearch needs 0 < max_ratio <= ratio <= min_ratio < 1, got "
+                f"{self.max_ratio}, {self.ratio}, {self.min_ratio}."
+            )
+        if not (0 < self.min_amplitude < 1):
+            raise ValueError(
+                "FoldSearch.min_amplitude must lie in (0, 1), got "
+                f"{self.min_amplitude}."
+            )
+        if not (0 < self.locate_rtol < 1e-2):
+            raise ValueError(
+                f"FoldSearch.locate_rtol must lie in (0, 1e-2), got {self.locate_rtol}."
+            )
+        if int(self.max_points) < 2 or int(self.max_locate_steps) < 1:
+            raise ValueError("FoldSearch needs max_points >= 2, max_locate_steps >= 1.")
+
+
 @pretty_repr
 class CriticalSpeed(eqx.Module):
-    r"""Result of [`jaxwheel.critical_speed`][].
+    r"""Result of [`jaxwheel.critical_speed`][] (leading `*batch` axes under `vmap`).
 
     **Fields:**
 
-    - `speed`: the nonlinear critical speed $V^*$ [m/s], the fold of the hunting cycle
-        branch; differentiable in the parameters (module docstring).
+    - `speed`: the nonlinear critical speed $V^*$ [m/s] (the value of the continued
+        parameter at the fold); differentiable in the parameters (module docstring).
+        NaN where `result` is not successful.
     - `hopf_speed`: the nonsmooth Hopf speed $B(V) = 0$ of the boundary equilibria
-        ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found.
+        ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found or not
+        asked for.
     - `state`: the section state $(y, 0, \psi, \dot\psi)$ of the cycle at the fold;
-        `period`: its period [s]; `map_multipliers`: its return-map multipliers (one
-        is 1); `stick_time`: its total stick time per period [s]. These carry no
-        derivatives.
+        `amplitude`: its $y$ there [m]; `period`: its period [s];
+        `map_multipliers`: its return-map multipliers (one is 1); `stick_time`: its
+        total stick time per period [s]. These carry no derivatives.
     - `crossing_sliding_speed`, `crossing_sliding_state`: where the stick segments of
         the hunting cycle appeared on the way down (NaN if none did).
-    - `approach_speed`, `approach_point`: a stable cycle of the branch just above the
-        fold (section coordinates), a warm start for nearby parameters (`start=`).
+    - `approach_speed`, `approach_point`: a cycle of the branch just above the fold
+        (section coordinates), a warm start for nearby parameters (`start=`).
+    - `num_points`: continuation points; `evaluations`: integrations of a period.
+    - `result`: a [`jaxwheel.CriticalSpeedResult`][].
 
     **Example:**
 
@@ -84,226 +170,578 @@ class CriticalSpeed(eqx.Module):
     ```
     """
 
-    speed: Float[Array, ""]
-    hopf_speed: Float[Array, ""]
-    state: Float[Array, " 4"]
-    period: Float[Array, ""]
-    map_multipliers: Complex[Array, " 3"]
-    stick_time: Float[Array, ""]
-    crossing_sliding_speed: Float[Array, ""]
-    crossing_sliding_state: Float[Array, " 4"]
-    approach_speed: Float[Array, ""]
-    approach_point: Float[Array, " 3"]
+    speed: Float[Array, "*batch"]
+    hopf_speed: Float[Array, "*batch"]
+    state: Float[Array, "*batch 4"]
+    amplitude: Float[Array, "*batch"]
+    period: Float[Array, "*batch"]
+    map_multipliers: Complex[Array, "*batch 3"]
+    stick_time: Float[Array, "*batch"]
+    crossing_sliding_speed: Float[Array, "*batch"]
+    crossing_sliding_state: Float[Array, "*batch 4"]
+    approach_speed: Float[Array, "*batch"]
+    approach_point: Float[Array, "*batch 3"]
+    num_points: Int[Array, "*batch"]
+    evaluations: Int[Array, "*batch"]
+    result: CriticalSpeedResult
 
 
-class _Fold:
-    """The fold found by continuation, on the host."""
-
-    def __init__(self, orbit: PeriodicOrbit, cs, approach):
-        self.orbit = orbit
-        self.speed = float(orbit.params.speed)
-        self.cs = cs
-        self.approach = approach
+# phases of the search loop
+_START, _CONTINUE, _FOLD, _CROSSING, _DONE = 0, 1, 2, 3, 4
 
 
-def _find_fold(params, start_speed, start, x0, transient, lower, algorithm):
-    sh = algorithm.shooting
-    orbit = None
+def _i32(v):
+    return jnp.asarray(v, jnp.int32)
+
+
+class _Branch(eqx.Module):
+    # A converged point of the branch: u = (a, psi, psidot, mu), its tangent
+    # du/da, g = dmu/da and the signed arrival margin.
+    u: Array
+    tangent: Array
+    g: Array
+    margin: Array
+
+
+class _Carry(eqx.Module):
+    phase: Array
+    last: _Branch  # the last accepted continuation point
+    lo: _Branch  # bracket ends of a location (lo: the new side)
+    hi: _Branch
+    stuck: Array  # Illinois: the same end kept twice in a row (-1 lo, +1 hi, 0)
+    log_step: Array  # continuation step in log a
+    direction: Array  # +1: amplitude decreasing
+    target: Array  # amplitude of the next correction
+    predictor: Array
+    start_amplitude: Array
+    fold: NewtonSolution
+    crossing: Array  # (mu, y, psi, psidot) of the crossing-sliding point, NaN if none
+    crossing_done: Array
+    approach: Array  # (a, psi, psidot, mu)
+    points: Array
+    locate_steps: Array
+    evaluations: Array
+    result: Array
+
+
+def _tangent(sol: NewtonSolution):
+    """du/da and dmu/da at a point of the branch (NaN where F_(psi, psidot, mu) is
+    singular)."""
+    jac = sol.eval.jacobian
+    x = jnp.linalg.solve(jac[:, 1:], -jac[:, 0])
+    t = jnp.concatenate([jnp.ones((1,), x.dtype), x])
+    return t, x[2]
+
+
+def _search(params, where, u_start, warm, k, alg: FoldSearch):
+    """The search loop (module docstring): one Newton solve per iteration."""
+    sh = alg.shooting
+    dtype = u_start.dtype
+    e_a = jnp.zeros((4,), dtype).at[0].set(1.0)
+    e_mu = jnp.zeros((4,), dtype).at[3].set(1.0)
+    nan4 = jnp.full((4,), jnp.nan, dtype)
+    empty = _Branch(u=nan4, tangent=nan4, g=jnp.asarray(jnp.nan, dtype), margin=nan4[0])
+    codes = CriticalSpeedResult
+    sol_shape = jax.eval_shape(lambda: newton(u_start, e_mu, 0.0, params, where, k, sh))
+    sol0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), sol_shape)
+    h_min = -jnp.log(jnp.asarray(alg.min_ratio, dtype))
+    h_max = -jnp.log(jnp.asarray(alg.max_ratio, dtype))
+
+    def cond(c: _Carry):
+        return c.phase != _DONE
+
+    def predict(b: _Branch, a):
+        return b.u + b.tangent * (a - b.u[0])
+
+    def finish(c: _Carry, code) -> _Carry:
+        return eqx.tree_at(
+            lambda c: (c.phase, c.result), c, (_i32(_DONE), _i32(code._value))
+        )
+
+    def secant(lo: _Branch, hi: _Branch, value: Callable):
+        f_lo, f_hi = value(lo), value(hi)
+        a_lo, a_hi = lo.u[0], hi.u[0]
+        a = a_hi - f_hi * (a_hi - a_lo) / (f_hi - f_lo)
+        # keep inside the bracket, away from its ends
+        inside = jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
+        return jnp.where(inside, a, 0.5 * (a_lo + a_hi))
+
+    def body(c: _Carry) -> _Carry:
+        starting = c.phase == _START
+        con = jnp.where(starting & ~warm, e_mu, e_a)
+        d = jnp.where(starting & ~warm, u_start[3], c.target)
+        u0 = jnp.where(starting, u_start, c.predictor)
+        u0 = jnp.where(starting, u0, u0.at[0].set(c.target))
+        sol = newton(u0, con, d, params, where, k, sh, c.phase != _DONE)
+        ok = sol.result == 0
+        t, g = _tangent(sol)
+        ok = ok & jnp.isfinite(g)
+        here = _Branch(u=sol.u, tangent=t, g=g, margin=sol.eval.margin)
+        c = eqx.tree_at(lambda c: c.evaluations, c, c.evaluations + sol.evaluations)
+
+        def on_start(c):
+            direction = jnp.where(g > 0, 1.0, -1.0).astype(dtype)
+            target = here.u[0] * jnp.exp(-direction * c.log_step)
+            c = eqx.tree_at(
+                lambda c: (
+                    c.phase,
+                    c.last,
+                    c.direction,
+                    c.target,
+                    c.predictor,
+                    c.start_amplitude,
+                    c.approach,
+                    c.points,
+                ),
+                c,
+                (
+                    _i32(_CONTINUE),
+                    here,
+                    direction,
+                    target,
+                    predict(here, target),
+                    here.u[0],
+                    here.u,
+                    c.points + 1,
+                ),
+            )
+            return jax.lax.cond(
+                ok, lambda c: c, lambda c: finish(c, codes.start_failed), c
+            )
+
+        def continued(c):
+            # the fold: g changes sign; crossing-sliding: the margin does
+            fold = jnp.sign(g) != jnp.sign(c.last.g)
+            cross = (~c.crossing_done) & (c.last.margin > 0) & (here.margin <= 0)
+
+            def bracket(c, phase):
+                c = eqx.tree_at(
+                    lambda c: (
+                        c.phase,
+                        c.lo,
+                        c.hi,
+                        c.stuck,
+                        c.locate_steps,
+                    ),
+                    c,
+                    (_i32(phase), here, c.last, _i32(0), _i32(0)),
+                )
+                value = _value_of(phase)
+                a = secant(c.lo, c.hi, value)
+                return eqx.tree_at(
+                    lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
+                )
+
+            def advance(c):
+                grow = jnp.where(sol.steps <= 3, 1.5, 1.0)
+                h = jnp.minimum(c.log_step * grow, h_max)
+                target = here.u[0] * jnp.exp(-c.direction * h)
+                small = target < alg.min_amplitude * c.start_amplitude
+                c = eqx.tree_at(
+                    lambda c: (
+                        c.last,
+                        c.log_step,
+                        c.target,
+                        c.predictor,
+                        c.points,
+                        c.approach,
+                    ),
+                    c,
+                    (here, h, target, predict(here, target), c.points + 1, here.u),
+                )
+                c = jax.lax.cond(
+                    small, lambda c: finish(c, codes.no_fold), lambda c: c, c
+                )
+                return jax.lax.cond(
+                    c.points >= alg.max_points,
+                    lambda c: finish(c, codes.max_points),
+                    lambda c: c,
+                    c,
+                )
+
+            return jax.lax.cond(
+                fold,
+                lambda c: bracket(c, _FOLD),
+                lambda c: jax.lax.cond(
+                    cross, lambda c: bracket(c, _CROSSING), advance, c
+                ),
+                c,
+            )
+
+        def shrink(c):
+            h = 0.5 * c.log_step
+            target = c.last.u[0] * jnp.exp(-c.direction * h)
+            c = eqx.tree_at(
+                lambda c: (c.log_step, c.target, c.predictor),
+                c,
+                (h, target, predict(c.last, target)),
+            )
+            return jax.lax.cond(
+                h < h_min,
+                lambda c: finish(c, codes.continuation_failed),
+                lambda c: c,
+                c,
+            )
+
+        def on_continue(c):
+            return jax.lax.cond(ok, continued, shrink, c)
+
+        def on_locate(c):
+            def val(b):
+                return jnp.where(c.phase == _CROSSING, b.margin, b.g)
+
+            value = val(here)
+            same_as_hi = jnp.sign(value) == jnp.sign(val(c.hi))
+            pick = lambda x, y, which: jax.tree.map(  # noqa: E731
+                lambda a, b: jnp.where(which, a, b), x, y
+            )
+            lo = pick(c.lo, pick(here, c.lo, ok), same_as_hi)
+            hi = pick(pick(here, c.hi, ok), c.hi, same_as_hi)
+            # Illinois: halve the value kept at an end that stays twice in a row
+            stuck = jnp.where(ok, jnp.where(same_as_hi, -1, 1), 0).astype(jnp.int32)
+            halve = (stuck == c.stuck) & (stuck != 0)
+            lo_v = jnp.where(halve & (stuck == -1), 0.5 * val(lo), val(lo))
+            hi_v = jnp.where(halve & (stuck == 1), 0.5 * val(hi), val(hi))
+            a_lo, a_hi = lo.u[0], hi.u[0]
+            a = a_hi - hi_v * (a_hi - a_lo) / (hi_v - lo_v)
+            inside = ok & jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
+            a = jnp.where(inside, a, 0.5 * (a_lo + a_hi))
+            near_lo = jnp.abs(a - a_lo) < jnp.abs(a - a_hi)
+            pred = jnp.where(near_lo, predict(lo, a), predict(hi, a))
+            width = jnp.abs(a_hi - a_lo)
+            converged = width <= alg.locate_rtol * jnp.abs(here.u[0])
+            steps = c.locate_steps + 1
+            c = eqx.tree_at(
+                lambda c: (c.lo, c.hi, c.stuck, c.target, c.predictor, c.locate_steps),
+                c,
+                (lo, hi, stuck, a, pred, steps),
+            )
+            at_fold = c.phase == _FOLD
+
+            def found_fold(c):
+                c = eqx.tree_at(lambda c: c.fold, c, sol)
+                return finish(c, codes.successful)
+
+            def found_crossing(c):
+                point = jnp.concatenate([here.u[3:], here.u[:3]])
+                # resume the continuation from the crossing-sliding point
+                return eqx.tree_at(
+                    lambda c: (
+                        c.crossing,
+                        c.crossing_done,
+                        c.phase,
+                        c.last,
+                        c.target,
+                        c.predictor,
+                    ),
+                    c,
+                    (
+                        point,
+                        jnp.asarray(True),
+                        _i32(_CONTINUE),
+                        here,
+                        here.u[0] * jnp.exp(-c.direction * c.log_step),
+                        predict(here, here.u[0] * jnp.exp(-c.direction * c.log_step)),
+                    ),
+                )
+
+            done = ok & (converged | (value == 0))
+            c = jax.lax.cond(
+                done,
+                lambda c: jax.lax.cond(at_fold, found_fold, found_crossing, c),
+                lambda c: c,
+                c,
+            )
+            return jax.lax.cond(
+                (c.phase != _DONE) & (steps >= alg.max_locate_steps),
+                lambda c: finish(c, codes.continuation_failed),
+                lambda c: c,
+                c,
+            )
+
+        return jax.lax.switch(
+            jnp.clip(c.phase, 0, 3),
+            [on_start, on_continue, on_locate, on_locate],
+            c,
+        )
+
+    zero = jnp.asarray(0, jnp.int32)
+    init = _Carry(
+        phase=_i32(_START),
+        last=empty,
+        lo=empty,
+        hi=empty,
+        stuck=zero,
+        log_step=-jnp.log(jnp.asarray(alg.ratio, dtype)),
+        direction=jnp.asarray(1.0, dtype),
+        target=u_start[0],
+        predictor=u_start,
+        start_amplitude=u_start[0],
+        fold=sol0,
+        crossing=nan4,
+        crossing_done=jnp.asarray(False),
+        approach=nan4,
+        points=zero,
+        locate_steps=zero,
+        evaluations=zero,
+        result=zero,
+    )
+    return jax.lax.while_loop(cond, body, init)
+
+
+def _value_of(phase):
+    if phase == _FOLD:
+        return lambda b: b.g
+    return lambda b: b.margin
+
+
+def _float_outputs(c: _Carry):
+    fold = c.fold
+    ok = c.result == CriticalSpeedResult.successful._value
+    nan = jnp.asarray(jnp.nan, fold.u.dtype)
+    u = jnp.where(ok, fold.u, nan)
+    ev = fold.eval
+    multipliers = jnp.linalg.eigvals(ev.jacobian[:, :3] + jnp.eye(3, dtype=u.dtype))
+    multipliers = multipliers[jnp.argsort(-jnp.abs(multipliers))]
+    return dict(
+        speed=u[3],
+        state=section_state(u[:3]),
+        amplitude=jnp.where(ok, ev.amplitude, nan),
+        period=jnp.where(ok, ev.period, nan),
+        multipliers=jnp.where(ok, multipliers, nan),
+        stick_time=jnp.where(ok, ev.stick_time, nan),
+        crossing_sliding_speed=c.crossing[0],
+        crossing_sliding_state=section_state(c.crossing[1:]),
+        approach_speed=c.approach[3],
+        approach_point=c.approach[:3],
+        num_points=c.points,
+        evaluations=c.evaluations,
+        result=c.result,
+        fold_u=fold.u,
+        fold_jacobian=fold.eval.jacobian,
+    )
+
+
+def _speed_tangent(out, params, dparams, where, k, sh: Shooting):
+    r"""$\mathrm{d}\mu^*$ along `dparams` (module docstring), zero in the continued
+    parameter itself."""
+    u = out["fold_u"]
+    p = at(params, where, u[3])
+    if where is not None:
+        dparams = eqx.tree_at(where, dparams, jnp.zeros_like(where(dparams)))
+
+    def residual(q):
+        return measure(u[:3], q, k, sh)[0][0]
+
+    _, cols = value_and_columns(residual, p, leaf_basis(p))
+    v = tangent_vector(dparams).astype(u.dtype)
+    x = jnp.linalg.solve(out["fold_jacobian"][:, 1:], -(cols @ v))
+    ok = out["result"] == CriticalSpeedResult.successful._value
+    return jnp.where(ok, x[2], 0.0)
+
+
+def _fold(params, where, u_start, warm, k, alg: FoldSearch):
+    """The search with the implicit derivative of the speed (module docstring);
+    `u_start` and `warm` are not differentiated."""
+
+    @jax.custom_jvp
+    def fold(p, u_start, warm):
+        return _float_outputs(_search(p, where, u_start, warm, k, alg))
+
+    @fold.defjvp
+    def _jvp(primals, tangents):
+        p, u_start, warm = primals
+        dp = tangents[0]
+        out = fold(p, u_start, warm)
+        d_speed = _speed_tangent(out, p, dp, where, k, alg.shooting)
+        zeros = {
+            key: (
+                jnp.zeros_like(v)
+                if jnp.issubdtype(v.dtype, jnp.inexact)
+                else np.zeros(v.shape, jax.dtypes.float0)
+            )
+            for key, v in out.items()
+        }
+        zeros["speed"] = d_speed.astype(out["speed"].dtype)
+        return out, zeros
+
+    return fold(params, u_start, jnp.asarray(warm))
+
+
+def _as_float_leaves(tree):
+    return jtu.tree_map(
+        lambda leaf: (
+            jnp.asarray(leaf, dtype=float) if eqx.is_array_like(leaf) else leaf
+        ),
+        tree,
+        is_leaf=lambda x: isinstance(x, bool),
+    )
+
+
+@eqx.filter_jit
+def _critical_speed(params, where, start_speed, x0, guess, transient, start, alg, hopf):
+    wheelset = isinstance(params, WheelsetParams)
+    nan = jnp.asarray(jnp.nan)
+    hopf_speed = nan
+    if wheelset and (hopf or start_speed is None):
+        hopf_speed = boundary_hopf(
+            params, where, search=_HOPF_SEARCH, throw=False
+        ).parameter
+    if start_speed is None:
+        start_speed = _START_FACTOR * jax.lax.stop_gradient(hopf_speed)
+    frozen = jax.lax.stop_gradient(params)
     if start is not None:
-        v0 = float(start.approach_speed)
-        guess = np.asarray(start.approach_point)
-        orbit = periodic_orbit(
-            params.replace(speed=v0), guess, shooting=sh, throw=False
-        )
-        if orbit.result != ShootingResult.successful:
-            orbit = None  # the parameters moved too far: start from scratch
-    if orbit is None:
-        v0 = float(start_speed)
-        p0 = params.replace(speed=v0)
-        orbit = periodic_orbit(p0, x0, transient=transient, shooting=sh)
-    branch = continue_cycles(
-        orbit,
-        algorithm=algorithm,
-        parameter_bounds=(lower, v0),
-        direction=-1,
-        max_points=1000,
-        stop_at=(CycleBifurcation.FOLD,),
-    )
-    folds = [s for s in branch.special if s.kind == CycleBifurcation.FOLD]
-    if not folds:
-        raise RuntimeError(
-            f"No fold of the cycle branch was found between {lower} and {v0} m/s "
-            f"({branch.stop._enumeration[branch.stop]}). Start from a hunting cycle "
-            "at another speed, or lower the bound."
-        )
-    fold = folds[0]
-    cs = [
-        s
-        for s in branch.special
-        if s.kind == CycleBifurcation.CROSSING_SLIDING and s.index <= fold.index
-    ]
-    # a stable point of the branch well above the fold, for warm starts
-    speeds = np.asarray(branch.parameter[: fold.index + 1])
-    target = fold.parameter + max(0.05, 0.5 * (speeds[0] - float(fold.parameter)))
-    target = min(target, float(fold.parameter) + 0.5)
-    i = int(np.argmin(np.abs(speeds - target)))
-    approach = (float(speeds[i]), np.asarray(branch.points[i, 0]))
-    return _Fold(fold.orbit, cs[-1] if cs else None, approach)
-
-
-def _fold_gradient(fold: _Fold, sh: Shooting) -> dict[str, float]:
-    r"""$\partial V^*/\partial p$ for every field (zero for the speed)."""
-    orbit = fold.orbit
-    params = orbit.params
-    z = np.asarray(orbit.points[0])
-    a = np.asarray(orbit.map_jacobian) - np.eye(3)
-    u, _, _ = np.linalg.svd(a)
-    w = u[:, -1]
-    d_speed = _lens_direction(params, _speed)
-    f_v = float(w @ _evaluate(z, params, d_speed, orbit.k, sh).d_mu)
-    grads = {}
-    for name in field_names():
-        if name == "speed":
-            grads[name] = 0.0
-            continue
-        direction = _lens_direction(params, lambda p, n=name: getattr(p, n))
-        f_p = float(w @ _evaluate(z, params, direction, orbit.k, sh).d_mu)
-        grads[name] = -f_p / f_v
-    return grads
-
-
-def _outputs(fold: _Fold, params):
-    orbit = fold.orbit
-    nan4 = np.full(4, np.nan)
-    if fold.cs is None:
-        cs_speed, cs_state = np.nan, nan4
+        u_start = jnp.concatenate([start.approach_point, start.approach_speed[None]])
+        warm = True
     else:
-        cs_speed = float(fold.cs.parameter)
-        cs_state = np.asarray(fold.cs.orbit.states[0])
-    return (
-        jnp.asarray(fold.speed),
-        jnp.asarray(orbit.states[0]),
-        jnp.asarray(orbit.period),
-        jnp.asarray(orbit.map_multipliers),
-        jnp.asarray(orbit.stick_time),
-        jnp.asarray(cs_speed),
-        jnp.asarray(cs_state),
-        jnp.asarray(fold.approach[0]),
-        jnp.asarray(fold.approach[1]),
+        warm = False
+        if guess is None:
+            _, lanes = _run_section(
+                at(frozen, where, start_speed),
+                x0,
+                transient=transient,
+                n_points=1,
+                t_max=transient + 50.0,
+                rtol=1e-8,
+                atol=1e-8,
+                solver=alg.shooting.solver,
+                section=None,
+                max_steps=alg.shooting.max_steps,
+                max_events=alg.shooting.max_steps,
+                throw=False,
+                t0=0.0,
+                check=False,  # critical_speed checked them
+            )
+            guess = lanes.section_points[0, 0][_Z]
+        u_start = jnp.concatenate([guess, jnp.asarray(start_speed)[None]])
+    u_start = jax.lax.stop_gradient(u_start)
+    # a start that never reached the section: Newton fails there, with a code
+    u_start = jnp.where(jnp.all(jnp.isfinite(u_start)), u_start, 0.0)
+    out = _fold(params, where, u_start, warm, 1, alg)
+    result = out["result"]
+    if start_speed is not None and wheelset and start is None:
+        failed = ~jnp.isfinite(jnp.asarray(start_speed))
+        result = jnp.where(failed, CriticalSpeedResult.hopf_failed._value, result)
+    code = CriticalSpeedResult.where(
+        result == CriticalSpeedResult.successful._value,
+        CriticalSpeedResult.successful,
+        CriticalSpeedResult.no_fold,
     )
-
-
-def _eager(fn):
-    # Under `jax.grad` the rule of a custom_jvp runs inside a partial-evaluation trace,
-    # where even `jnp.asarray` of a constant is staged, so the host-driven
-    # continuation (which reads its values back) cannot run there. JAX's trace state
-    # is thread-local: a worker thread evaluates eagerly, on the concrete primals.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        return pool.submit(fn).result()
+    code = eqx.tree_at(lambda r: r._value, code, result)
+    return CriticalSpeed(
+        speed=out["speed"],
+        hopf_speed=hopf_speed if hopf else nan,
+        state=out["state"],
+        amplitude=out["amplitude"],
+        period=out["period"],
+        map_multipliers=out["multipliers"],
+        stick_time=out["stick_time"],
+        crossing_sliding_speed=out["crossing_sliding_speed"],
+        crossing_sliding_state=out["crossing_sliding_state"],
+        approach_speed=out["approach_speed"],
+        approach_point=out["approach_point"],
+        num_points=out["num_points"],
+        evaluations=out["evaluations"],
+        result=code,
+    )
 
 
 def critical_speed(
-    params: WheelsetParams = WheelsetParams(),
+    params: WheelsetParams | AbstractFilippovSystem = WheelsetParams(),
     *,
-    start_speed: float = 50.0,
+    where: Callable[[PyTree], Array] = _speed,
+    start_speed: float | None = None,
     x0: Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
+    guess: Float[ArrayLike, " 3"] | None = None,
     transient: float = 20.0,
-    lower: float = 1.0,
     start: CriticalSpeed | None = None,
-    continuation: CycleContinuation = CycleContinuation(),
+    search: FoldSearch = FoldSearch(),
     hopf: bool = True,
 ) -> CriticalSpeed:
     r"""The nonlinear critical speed: the fold of the hunting-cycle branch.
 
     The hunting cycle is reached by simulation at `start_speed` from `x0` after
-    `transient` seconds, polished by shooting ([`jaxwheel.periodic_orbit`][]) and
-    continued down in speed ([`jaxwheel.continue_cycles`][]) until its branch turns;
-    the fold is located where the speed component of the branch tangent vanishes.
-    With `start` (a previous result for nearby parameters) the continuation starts
-    from its stable cycle just above the fold instead.
+    `transient` seconds (or taken from `guess`), polished by Newton's method and
+    continued down in amplitude until the branch turns; the fold is then located by
+    its defining system (module docstring). With `start` (a result for nearby
+    parameters) the search starts from its cycle just above the fold, at that
+    amplitude, instead.
 
-    Differentiable with respect to every parameter but the speed, by the implicit
-    function theorem at the fold, $\partial V^*/\partial p = -w^TF_p/w^TF_V$ (module
-    docstring): `jax.grad(lambda fs: critical_speed(p.replace(static_friction=fs))
-    .speed)(1200.0)`. Not `jit`-able (the continuation is driven from Python); each
-    derivative evaluation costs one integration of a period per parameter.
+    Everything runs in JAX: `jax.jit`, `jax.vmap` over stacked parameters (a lane
+    without a fold reports it in `result` and NaN, it does not raise), and
+    `jax.grad`/`jax.jacfwd` of `speed` in every parameter but the continued one, by
+    the implicit function theorem at the fold,
+    $\partial V^*/\partial p = -w^TF_p/w^TF_V$.
 
     **Arguments:**
 
-    - `params`: the wheelset parameters (`params.speed` is ignored).
-    - `start_speed`, `x0`, `transient`: where the hunting cycle is first found.
-    - `lower`: the continuation gives up below this speed.
-    - `start`: a [`jaxwheel.CriticalSpeed`][] to warm-start from (if its cycle is
-        not found for these parameters, the cold start above is used).
-    - `continuation`: the continuation method and its shooting options.
+    - `params`: the wheelset parameters (`where(params)` is ignored), or any
+        [`jaxwheel.AbstractFilippovSystem`][] (then give `start_speed`, the start
+        value of its parameter `where`, and `guess`).
+    - `where`: lens of the continued parameter (the speed).
+    - `start_speed`: where the cycle is first found (default: 1.125 times the Hopf
+        speed, 50 m/s at the default parameters).
+    - `x0`, `transient`: the simulation that reaches the cycle there.
+    - `guess`: section coordinates $(y, \psi, \dot\psi)$ of the cycle at
+        `start_speed` instead of the simulation.
+    - `start`: a [`jaxwheel.CriticalSpeed`][] to warm-start from.
+    - `search`: the search's options and the shooting options
+        ([`jaxwheel.FoldSearch`][]).
     - `hopf`: also locate the nonsmooth Hopf speed $B(V) = 0$.
 
-    **Returns:** a [`jaxwheel.CriticalSpeed`][].
+    **Returns:** a [`jaxwheel.CriticalSpeed`][]; check `result`.
 
     **Example:**
 
     ```python
     cs = jw.critical_speed(jw.WheelsetParams())
     cs.speed, cs.hopf_speed  # 44.445 m/s, 44.3788 m/s
+    stacked = jw.stack_params([jw.WheelsetParams(conicity=c) for c in (0.12, 0.2)])
+    jax.vmap(lambda p: jw.critical_speed(p).speed)(stacked)
     ```
     """
-    options = (start_speed, start, np.asarray(x0, dtype=float), transient, lower)
-    sh = continuation.shooting
-
-    def compute(p):
-        try:
-            p = jtu.tree_map(lambda leaf: jnp.asarray(np.asarray(leaf)), p)
-        except (
-            jax.errors.TracerArrayConversionError,
-            jax.errors.ConcretizationTypeError,
-        ):
-            raise TypeError(
-                "critical_speed cannot run under jax.jit or jax.vmap (the "
-                "continuation is driven from Python); jax.grad and jax.jvp work."
-            ) from None
-        p = _as_float_leaves(check_params(p))
-        fold = _find_fold(
-            p,
-            options[0],
-            options[1],
-            options[2],
-            options[3],
-            options[4],
-            continuation,
-        )
-        return fold, _outputs(fold, p)
-
-    def with_gradient(p):
-        fold, out = compute(p)
-        return out, _fold_gradient(fold, sh)
-
-    @jax.custom_jvp
-    def fold_outputs(p):
-        return _eager(lambda: compute(p)[1])
-
-    @fold_outputs.defjvp
-    def fold_jvp(primals, tangents):
-        (p,), (dp,) = primals, tangents
-        out, grad = _eager(lambda: with_gradient(p))
-        dv = sum(jnp.asarray(g) * getattr(dp, name) for name, g in grad.items())
-        zeros = tuple(jnp.zeros_like(o) for o in out[1:])
-        return out, (jnp.asarray(dv, dtype=out[0].dtype),) + zeros
-
-    out = fold_outputs(params)
-    if hopf:
-        hopf_result = boundary_hopf(params, search=_HOPF_SEARCH, throw=False)
-        hopf_speed = hopf_result.parameter
+    if isinstance(params, WheelsetParams):
+        params = check_params(_as_float_leaves(params))
+    elif isinstance(params, AbstractFilippovSystem):
+        params = _as_float_leaves(params)
+        if start_speed is None and start is None:
+            raise ValueError(
+                "critical_speed of a general system needs start_speed (the start "
+                "value of its parameter `where`)."
+            )
+        if guess is None and start is None:
+            raise ValueError(
+                "critical_speed of a general system needs guess (section coordinates)."
+            )
     else:
-        hopf_speed = jnp.asarray(np.nan)
-    return CriticalSpeed(
-        speed=out[0],
-        hopf_speed=hopf_speed,
-        state=out[1],
-        period=out[2],
-        map_multipliers=out[3],
-        stick_time=out[4],
-        crossing_sliding_speed=out[5],
-        crossing_sliding_state=out[6],
-        approach_speed=out[7],
-        approach_point=out[8],
+        raise TypeError(
+            "params must be a WheelsetParams or an AbstractFilippovSystem, got "
+            f"{type(params).__name__}."
+        )
+    if where is not _speed and start_speed is None and start is None:
+        raise ValueError(
+            "critical_speed in a parameter other than the speed needs start_speed."
+        )
+    if not np.isfinite(transient) or transient < 0:
+        raise ValueError(f"transient must be finite and >= 0, got {transient}.")
+    if start_speed is not None:
+        start_speed = jnp.asarray(start_speed, dtype=float)
+    if guess is not None:
+        guess = jnp.asarray(guess, dtype=float)
+        if guess.shape != (3,):
+            raise ValueError(
+                f"guess must be section coordinates (y, psi, psidot), got shape "
+                f"{guess.shape}."
+            )
+    x0 = jnp.asarray(x0, dtype=float)
+    return _critical_speed(
+        params,
+        where,
+        start_speed,
+        x0,
+        guess,
+        jnp.asarray(transient, dtype=float),
+        start,
+        search,
+        bool(hopf),
     )

@@ -27,13 +27,11 @@ import numpy as np
 from jaxtyping import Complex
 
 from ._autodiff import leaf_basis, tangent_vector, value_and_columns
-from ._coefficients import Coefficients
 from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._params import check_params, WheelsetParams
-from ._periodic import run_lane, Shooting
-from ._poincare import _run_section, section_state
+from ._poincare import _run_section
 from ._repr import pretty_repr
-from ._system import start_mode, WheelsetSystem
+from ._shooting import measure, newton, Shooting
 
 
 _Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot)
@@ -88,106 +86,20 @@ class HuntingCycle(eqx.Module):
     differentiable: Bool[Array, "*batch"]
 
 
-def _run(z, params, k, sh: Shooting):
-    """One integration over k returns from the section point z: the lane."""
-    return run_lane(
-        section_state(z), params, k * sh.t_max, 0.0, k, sh.solver, sh._options(k)
-    )
-
-
-def _measure(z, params, k, sh: Shooting):
-    r"""Differentiable quantities of one period from z: `(F, T, amplitude, stick)`,
-    and undifferentiated diagnostics `(ok, num_stick, margin)`."""
-    lane = _run(z, params, k, sh)
-    ok = (lane.result == 0) & (lane.section_count >= k)
-    points = jnp.where(ok, lane.section_points, 0.0)
-    period = jnp.where(ok, lane.section_times[k - 1], 1.0)
-    residual = points[k - 1][_Z] - z
-    amplitude = jnp.max(points[:, 0])
-
-    system = WheelsetSystem(Coefficients.of(params))
-    x0 = section_state(z)
-    mode0 = start_mode(system, tuple(x0[i] for i in range(4)))
-    times, modes = lane.event_times, lane.event_modes
-    e = times.shape[0]
-    valid = (jnp.arange(e) < lane.num_events) & (times <= period * (1 + 1e-12))
-    times = jnp.where(valid, times, 0.0)
-    # a stick entered at T lasts as long as the one the period started in
-    first_end = jnp.where(mode0 == 0, times[0], 0.0)
-    nxt_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
-    nxt = jnp.concatenate([times[1:], jnp.zeros((1,), times.dtype)])
-    duration = jnp.where(nxt_valid, nxt - times, first_end)
-    entry = valid & (modes == 0)
-    stick = jnp.sum(jnp.where(entry, duration, 0.0))
-
-    previous = jnp.concatenate([mode0[None], modes[:-1]])
-    arrival = valid & (previous != 0)
-    states = jnp.where(valid[:, None], lane.event_states, 0.0)
-    force = jax.vmap(lambda x: system.switching_force(tuple(x[i] for i in range(4))))(
-        states
-    )
-    fs = system.stick_bound
-    margin = jnp.abs(previous * force - fs) / fs
-    margin = jnp.min(jnp.where(arrival, margin, jnp.inf))
-    diagnostics = (ok, jnp.sum(entry).astype(jnp.int32), jax.lax.stop_gradient(margin))
-    return (residual, period, amplitude, stick), diagnostics
-
-
-def _newton(z0, params, k, sh: Shooting):
-    """Newton on P^k(z) - z; returns the final point, residual, D_zP^k - I, the
-    measures there, the iteration count and convergence."""
-    basis = jnp.eye(3, dtype=z0.dtype)
-
-    def evaluate(z):
-        def f(zz):
-            out, diag = _measure(zz, params, k, sh)
-            return out[0], (out[1:], diag)
-
-        def jvp(d):
-            return jax.jvp(f, (z,), (d,), has_aux=True)
-
-        res, cols, aux = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
-        return res, cols.T, aux  # d(P(z) - z)/dz = DP - I
-
-    def weighted(z, res):
-        return jnp.max(jnp.abs(res) / (sh.newton_atol + sh.newton_rtol * jnp.abs(z)))
-
-    def finished(z, res, aux):
-        return (~aux[1][0]) | (weighted(z, res) <= 1)
-
-    def cond(carry):
-        return (~carry[-1]) & (carry[3] < sh.max_iterations)
-
-    def body(carry):
-        z, res, a, it, _, _ = carry
-        dz = jnp.linalg.solve(a, -res)
-        dz = jnp.where(jnp.isfinite(dz), dz, 0.0)
-        floor = 1e-2 * jnp.max(jnp.abs(z)) + 1e-12
-        bound = sh.max_step * jnp.maximum(jnp.abs(z), floor)
-        scale = jnp.minimum(1.0, jnp.min(bound / jnp.maximum(jnp.abs(dz), 1e-300)))
-        z_new = z + scale * dz
-        res_new, a_new, aux_new = evaluate(z_new)
-        return z_new, res_new, a_new, it + 1, aux_new, finished(z_new, res_new, aux_new)
-
-    res0, a0, aux0 = evaluate(z0)
-    init = (z0, res0, a0, jnp.asarray(0, jnp.int32), aux0, finished(z0, res0, aux0))
-    z, res, a, it, aux, _ = jax.lax.while_loop(cond, body, init)
-    converged = aux[1][0] & (weighted(z, res) <= 1)
-    return z, res, a, aux, it, converged
-
-
 def _solve(params, guess, k, sh):
-    z, res, a, aux, it, converged = _newton(guess, params, k, sh)
-    (period, amplitude, stick), (_, num_stick, margin) = aux
+    u0 = jnp.concatenate([guess, jnp.zeros((1,), guess.dtype)])
+    e_mu = jnp.zeros((4,), guess.dtype).at[3].set(1.0)
+    sol = newton(u0, e_mu, 0.0, params, None, k, sh)
+    ev = sol.eval
     info = (
-        jnp.max(jnp.abs(res)),
-        a,
-        it.astype(z.dtype),
-        converged.astype(z.dtype),
-        num_stick.astype(z.dtype),
-        margin,
+        jnp.max(jnp.abs(ev.residual)),
+        ev.jacobian[:, :3],
+        sol.steps.astype(guess.dtype),
+        (sol.result == 0).astype(guess.dtype),
+        ev.num_stick.astype(guess.dtype),
+        ev.closeness,
     )
-    return (z, period, amplitude, stick), info
+    return (sol.u[:3], ev.period, ev.amplitude, ev.stick_time), info
 
 
 def _cycle(params, guess, k, sh):
@@ -214,7 +126,7 @@ def _cycle(params, guess, k, sh):
         )
 
         def g(zp):
-            return _measure(zp[0], zp[1], k, sh)[0]
+            return measure(zp[0], zp[1], k, sh)[0]
 
         _, cols = value_and_columns(g, (z, p), directions)
         cols_z = [c[..., :3] for c in cols]

@@ -4,9 +4,7 @@ Each objective is a Module: `objective(params)` returns the scalar $J(p)$,
 differentiable with `jax.grad` and `jax.jacfwd`; `objective.evaluate(params)` returns
 `(value, differentiable)` where `differentiable` says whether the derivative exists
 there (False at a bifurcation: a fold of the cycle, a crossing-sliding or grazing
-event, a failed solve). `jittable` objectives also run under `jax.jit` and `jax.vmap`;
-the nonlinear critical speed does not (its continuation is driven from Python) and is
-evaluated one parameter set at a time.
+event, a failed solve). Every objective runs under `jax.jit` and `jax.vmap`.
 """
 
 import abc
@@ -16,7 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
-from ._critical import critical_speed, CriticalSpeed
+from ._critical import critical_speed, CriticalSpeed, CriticalSpeedResult
 from ._custom_types import Array, Bool, Float
 from ._hopf import boundary_hopf, HopfResult
 from ._hunting_cycle import hunting_cycle
@@ -109,9 +107,10 @@ class HopfSpeed(AbstractObjective):
 class NonlinearCriticalSpeed(AbstractObjective):
     r"""The nonlinear critical speed $V^*$: the fold of the hunting-cycle branch
     ([`jaxwheel.critical_speed`][]), differentiable through the fold's defining
-    system. Not `jit`-able; each evaluation continues the cycle branch (tens of
-    seconds cold, a few with `start`, a result for nearby parameters); its gradient
-    costs one more period per parameter. Name `"critical"`, unit m/s.
+    system, in JAX (`jit`, `vmap`, `grad`); each evaluation continues the cycle
+    branch (a few tens of integrations of a period, fewer with `start`, a result for
+    nearby parameters); its gradient costs one more period with a tangent per
+    parameter. Name `"critical"`, unit m/s.
 
     $$V^*:\ P(z^*, V^*) = z^*,\quad \det(D_zP(z^*, V^*) - I) = 0$$
 
@@ -129,12 +128,11 @@ class NonlinearCriticalSpeed(AbstractObjective):
     """
 
     start: CriticalSpeed | None = None
-    start_speed: float = 50.0
+    start_speed: float | None = None
     x0: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
     transient: float = 20.0
     name: ClassVar[str] = "critical"
     unit: ClassVar[str] = "m/s"
-    jittable: ClassVar[bool] = False
 
     def evaluate(self, params):
         cs = critical_speed(
@@ -145,7 +143,8 @@ class NonlinearCriticalSpeed(AbstractObjective):
             transient=self.transient,
             hopf=False,
         )
-        return cs.speed, jnp.isfinite(cs.speed)
+        ok = cs.result == CriticalSpeedResult.successful
+        return jnp.where(ok, cs.speed, 0.0), ok
 
 
 class _CycleObjective(AbstractObjective):

@@ -57,13 +57,18 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
-from ._coefficients import Coefficients
-from ._integrate import _Options, EventDrivenSolver, run_lanes
 from ._params import check_params, WheelsetParams
 from ._poincare import section_state
 from ._repr import pretty_repr
-from ._simulate import broadcast_inputs
-from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._shooting import (
+    _Run,
+    newton,
+    run_lane,  # noqa: F401 (re-exported for the older import path)
+    Shooting,
+    ShootingResult,
+    system_of as _system,
+)
+from ._system import AbstractFilippovSystem
 from ._user_warning import warn_user
 
 
@@ -77,160 +82,6 @@ def _speed(p):
 # ---------------------------------------------------------------------------------
 # The kernel
 # ---------------------------------------------------------------------------------
-
-
-class _RunOutput(eqx.Module):
-    # One lane of the integrator with five forward-mode tangents: index 0-3 of the
-    # leading tangent axis are the state directions e_0..e_3 of x0, index 4 the
-    # parameter direction.
-    x: Array
-    t: Array
-    mode: Array
-    result: Array
-    count: Array
-    points: Array
-    times: Array
-    num_events: Array
-    event_times: Array
-    event_states: Array
-    event_kinds: Array
-    event_modes: Array
-    event_force: Array
-    mode0: Array
-    dx: Array
-    dpoints: Array
-    dtimes: Array
-    devent_states: Array
-    devent_times: Array
-
-
-def _system(params) -> AbstractFilippovSystem:
-    if isinstance(params, AbstractFilippovSystem):
-        return params
-    return WheelsetSystem(Coefficients.of(params))
-
-
-def _parts(x):
-    return tuple(x[..., i] for i in range(4))
-
-
-def run_lane(x0, params, t_end, transient, num_target, solver, opts):
-    """One lane of the integrator from the state `x0` at t = 0 (mode by the
-    Filippov rules), stopping at `t_end` or after `num_target` section points
-    recorded from `transient` on."""
-    one = lambda v, dtype=x0.dtype: jnp.reshape(jnp.asarray(v, dtype), (1,))  # noqa: E731
-    # the entries (periodic_orbit, hunting_cycle, ...) checked the parameters: no
-    # runtime check here, so the shooting kernels hold no host callback (cacheable)
-    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None], check=False)
-    lanes = run_lanes(
-        system,
-        flat_x0,
-        one(0.0),
-        one(t_end),
-        jnp.full((1,), 2, jnp.int32),
-        one(0.0),
-        one(transient),
-        one(num_target, jnp.int32),
-        jnp.zeros((0,), x0.dtype),
-        None,
-        solver,
-        opts,
-        per_lane,
-    )
-    return jtu.tree_map(lambda a: a[0], lanes)
-
-
-@eqx.filter_jit
-def _kernel(x0, params, dparams, t_end, transient, num_target, solver, opts):
-    def run(x0, params):
-        lanes = run_lane(x0, params, t_end, transient, num_target, solver, opts)
-        diff = (
-            lanes.x,
-            lanes.t,
-            lanes.section_points,
-            lanes.section_times,
-            lanes.event_states,
-            lanes.event_times,
-        )
-        aux = (
-            lanes.mode,
-            lanes.result,
-            lanes.section_count,
-            lanes.num_events,
-            lanes.event_kinds,
-            lanes.event_modes,
-        )
-        return diff, aux
-
-    basis = jnp.eye(4, dtype=x0.dtype)
-    dx0 = jnp.concatenate([basis, jnp.zeros((1, 4), x0.dtype)])
-    zero = jtu.tree_map(jnp.zeros_like, dparams)
-    dps = jtu.tree_map(lambda z, d: jnp.stack([z, z, z, z, d]), zero, dparams)
-
-    def tangent(dx, dp):
-        return jax.jvp(run, (x0, params), (dx, dp), has_aux=True)
-
-    primal, tangents, aux = jax.vmap(tangent, out_axes=(None, 0, None))(dx0, dps)
-    x, t, points, times, ev_x, ev_t = primal
-    mode, result, count, num_events, kinds, modes = aux
-    system = _system(params)
-    force = system.switching_force(_parts(jnp.where(jnp.isfinite(ev_x), ev_x, 0.0)))
-    return _RunOutput(
-        x=x,
-        t=t,
-        mode=mode,
-        result=result,
-        count=count,
-        points=points,
-        times=times,
-        num_events=num_events,
-        event_times=ev_t,
-        event_states=ev_x,
-        event_kinds=kinds,
-        event_modes=modes,
-        event_force=force,
-        mode0=start_mode(system, _parts(x0)),
-        dx=tangents[0],
-        dpoints=tangents[2],
-        dtimes=tangents[3],
-        devent_states=tangents[4],
-        devent_times=tangents[5],
-    )
-
-
-class _Run:
-    """A kernel run on the host (numpy), events cut to their count."""
-
-    def __init__(self, out: _RunOutput):
-        # slice on the host: a device slice would compile once per event count
-        out = jtu.tree_map(np.asarray, out)
-        n = int(out.num_events)
-        self.x = out.x
-        self.t = float(out.t)
-        self.mode = int(out.mode)
-        self.result = int(out.result)
-        self.count = int(out.count)
-        self.points = out.points
-        self.times = out.times
-        self.event_times = out.event_times[:n]
-        self.event_states = out.event_states[:n]
-        self.event_kinds = out.event_kinds[:n]
-        self.event_modes = out.event_modes[:n]
-        self.event_force = out.event_force[:n]
-        self.mode0 = int(out.mode0)
-        self.dx = out.dx
-        self.dpoints = out.dpoints
-        self.dtimes = out.dtimes
-        self.devent_states = out.devent_states[:, :n]
-        self.devent_times = out.devent_times[:, :n]
-
-    @property
-    def ok(self) -> bool:
-        return self.result == 0
-
-    def previous_modes(self) -> np.ndarray:
-        """The mode before each event."""
-        return np.concatenate([[self.mode0], self.event_modes[:-1]]).astype(int)
 
 
 def _as_float_leaves(params):
@@ -274,92 +125,6 @@ def _set(params: WheelsetParams, where: Callable, value) -> WheelsetParams:
 # ---------------------------------------------------------------------------------
 # Algorithms, results
 # ---------------------------------------------------------------------------------
-
-
-class ShootingResult(eqx.Enumeration):
-    """Outcome of [`jaxwheel.periodic_orbit`][]."""
-
-    successful = ""
-    newton_failed = (
-        "Newton's method on P^k(z) - z did not converge (start closer to the orbit, or "
-        "from a simulated state after a longer transient)."
-    )
-    flow_failed = (
-        "The orbit did not return to the section (it may decay to the stuck state): "
-        "raise `t_max` or start elsewhere."
-    )
-
-
-@pretty_repr
-class Shooting(eqx.Module):
-    r"""Shooting by Newton's method on $F(z) = P^k(z) - z$.
-
-    Each iteration integrates once, returning $P^k(z)$ and $D_zP^k$ together (forward
-    mode); the step $\Delta z = -(D_zP^k - I)^{-1}F$ is shortened to at most
-    `max_step` times $\max(|z|, \text{floor})$ componentwise, and halved while the
-    trial point does not return to the section. Converged when the weighted residual
-    $\|F_i/(\text{atol} + \text{rtol}|z_i|)\|_\infty \le 1$.
-
-    **Arguments:**
-
-    - `rtol`, `atol`: tolerances of the integrator. The map's Jacobian is accurate to
-        about 1e-3 relative at 1e-7 and 1e-6 at 1e-10.
-    - `newton_rtol`, `newton_atol`: convergence test of the residual.
-    - `max_iterations`: Newton iterations.
-    - `max_step`: the damping bound above.
-    - `t_max`: time allowed per return to the section [s].
-    - `trivial_tolerance`: above this distance of the trivial monodromy multiplier
-        from 1, a warning says the multipliers (and bifurcations detected from them)
-        are not trustworthy.
-    - `solver`: the event-driven integrator.
-    - `max_steps`, `max_events`: limits of one integration (static).
-    """
-
-    rtol: float = eqx.field(default=1e-10, static=True)
-    atol: float = eqx.field(default=1e-10, static=True)
-    newton_rtol: float = 1e-9
-    newton_atol: float = 1e-12
-    max_iterations: int = 30
-    max_step: float = 0.5
-    t_max: float = 20.0
-    trivial_tolerance: float = 1e-4
-    solver: EventDrivenSolver = EventDrivenSolver()
-    max_steps: int = eqx.field(default=1_000_000, static=True)
-    max_events: int = eqx.field(default=4096, static=True)
-
-    def __check_init__(self):
-        if not (0 < self.rtol < 1 and 0 < self.atol < 1):
-            raise ValueError("Shooting tolerances must lie in (0, 1).")
-        if not (self.max_iterations >= 1 and self.max_step > 0 and self.t_max > 0):
-            raise ValueError("Shooting needs max_iterations >= 1, max_step, t_max > 0.")
-
-    def _options(self, k: int) -> _Options:
-        return _Options(
-            rtol=float(self.rtol),
-            atol=float(self.atol),
-            max_steps=int(self.max_steps),
-            max_events=int(self.max_events),
-            num_saves=0,
-            record_events=True,
-            num_sections=int(k),
-            section="paper",
-        )
-
-    def _run(self, x0, params, dparams, *, t_end, k, transient=0.0, num_target=None):
-        out = _kernel(
-            jnp.asarray(x0, dtype=float),
-            params,
-            dparams,
-            jnp.asarray(t_end, dtype=float),
-            jnp.asarray(transient, dtype=float),
-            jnp.asarray(k if num_target is None else num_target, dtype=jnp.int32),
-            self.solver,
-            self._options(k),
-        )
-        return _Run(out)
-
-    def _weights(self, z):
-        return self.newton_atol + self.newton_rtol * np.abs(z)
 
 
 class _MapEval:
@@ -540,35 +305,22 @@ def _evaluate(z, params, dparams, k, alg: Shooting) -> _MapEval:
     return _MapEval(z, run, k)
 
 
+@eqx.filter_jit
+def _shoot(z, params, k: int, alg: Shooting):
+    u0 = jnp.concatenate([z, jnp.zeros((1,), z.dtype)])
+    e_mu = jnp.zeros((4,), z.dtype).at[3].set(1.0)
+    sol = newton(u0, e_mu, 0.0, params, None, k, alg)
+    return sol.u[:3], sol.steps, sol.result
+
+
 def _newton(z, params, dparams, k, alg: Shooting):
-    """Newton on P^k(z) - z at fixed parameters; returns (evaluation, steps, ok)."""
-    z = np.asarray(z, dtype=float)
-    ev = _evaluate(z, params, dparams, k, alg)
-    if not ev.ok:
-        return ev, 0, False
-    floor = 1e-2 * np.max(np.abs(z)) + 1e-12
-    for it in range(alg.max_iterations):
-        if np.max(np.abs(ev.residual) / alg._weights(z)) <= 1:
-            return ev, it, True
-        a = ev.jacobian - np.eye(3)
-        try:
-            dz = np.linalg.solve(a, -ev.residual)
-        except np.linalg.LinAlgError:
-            return ev, it, False
-        if not np.all(np.isfinite(dz)):
-            return ev, it, False
-        bound = alg.max_step * np.maximum(np.abs(z), floor)
-        dz = dz * min(1.0, float(np.min(bound / np.maximum(np.abs(dz), 1e-300))))
-        for _ in range(8):
-            trial = _evaluate(z + dz, params, dparams, k, alg)
-            if trial.ok:
-                break
-            dz = 0.5 * dz
-        if not trial.ok:
-            return ev, it, False
-        z, ev = z + dz, trial
-    ok = np.max(np.abs(ev.residual) / alg._weights(z)) <= 1
-    return ev, alg.max_iterations, bool(ok)
+    """Newton on P^k(z) - z at fixed parameters (the damped Newton of
+    `jaxwheel._shooting`, in JAX), then the host's evaluation of the result;
+    returns (evaluation, steps, ok)."""
+    z = jnp.asarray(z, dtype=float)
+    z, steps, result = _shoot(z, jax.lax.stop_gradient(params), k, alg)
+    ev = _evaluate(np.asarray(z), params, dparams, k, alg)
+    return ev, int(steps), bool(int(result) == 0) and ev.ok
 
 
 def _monodromy(ev: _MapEval, params, dparams, alg: Shooting):

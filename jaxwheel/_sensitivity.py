@@ -100,12 +100,6 @@ def _jitted(objective, params):
     return _value_and_grad(objective)(params)
 
 
-def _one(objective, params):
-    if objective.jittable:
-        return _jitted(objective, params)
-    return _value_and_grad(objective)(params)
-
-
 def sensitivity(
     objective: AbstractObjective, params: WheelsetParams = WheelsetParams()
 ) -> Sensitivity:
@@ -113,7 +107,7 @@ def sensitivity(
     for every field of [`jaxwheel.WheelsetParams`][].
 
     A batch of parameter sets ([`jaxwheel.stack_params`][]) is evaluated with
-    `jax.vmap` for `jit`-able objectives, one set at a time otherwise.
+    `jax.vmap`.
 
     $$\varepsilon_i = \frac{p_i}{J}\frac{\partial J}{\partial p_i}$$
 
@@ -136,23 +130,12 @@ def sensitivity(
     params = check_params(jtu.tree_map(lambda a: jnp.asarray(a, float), params))
     batch = params.batch_shape
     if batch == ():
-        (value, ok), grad = _one(objective, params)
-    elif objective.jittable:
+        (value, ok), grad = _jitted(objective, params)
+    else:
         flat = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch).reshape(-1), params)
         (value, ok), grad = eqx.filter_jit(jax.vmap(_value_and_grad(objective)))(flat)
         shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
         value, ok, grad = shape(value), shape(ok), jtu.tree_map(shape, grad)
-    else:
-        n = int(np.prod(batch))
-        flat = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch).reshape(n), params)
-        outs = [
-            _one(objective, jtu.tree_map(lambda a, i=i: a[i], flat)) for i in range(n)
-        ]
-        value = jnp.stack([o[0][0] for o in outs]).reshape(batch)
-        ok = jnp.stack([o[0][1] for o in outs]).reshape(batch)
-        grad = jtu.tree_map(
-            lambda *a: jnp.stack(a).reshape(batch), *[o[1] for o in outs]
-        )
         params = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch), params)
     names = field_names()
     p = jnp.stack(

@@ -1,0 +1,497 @@
+r"""Shooting in JAX: one kernel and one damped Newton for every periodic-orbit task.
+
+A period-$k$ orbit is a fixed point of the $k$-th return map on the section
+$\{x_2 = 0,\ x_1 \ge 0\}$ reached from $x_2 > 0$, in the section coordinates
+$z = (x_1, x_3, x_4)$ (for the wheelset $(y, \psi, \dot\psi)$), at the value $\mu$ of
+one parameter (a lens `where`, the speed by default):
+
+$$F(z, \mu) = P^k(z; \mu) - z = 0 .$$
+
+**The kernel.** One integration over $k$ returns from $z$ gives $F$, the Jacobian
+$[D_zP^k - I,\ \partial_\mu P^k]$ (forward mode through the event-driven flow: four
+tangents, switch-time sensitivities included) and the measures of one period: the
+period $T$, the amplitude $\max y$ over the section points, the stick time, the
+number of stick segments, and the signed arrival margin
+$\min_{\text{arrivals}} (sR - F_s)/F_s$ ($s$ the side arrived from: negative when
+the damper sticks at some arrival, zero at a crossing-sliding bifurcation).
+
+**The Newton iteration.** With one linear condition $c\cdot u = d$ on
+$u = (z, \mu)$, which selects the problem (a fixed parameter, $c = e_\mu$; a fixed
+amplitude, $c = e_1$; a pseudo-arclength hyperplane, $c$ the tangent), Newton's
+step solves the bordered system
+
+$$\begin{bmatrix} D_zP^k - I & \partial_\mu P^k \\ c^T \end{bmatrix}\Delta u
+  = -\begin{bmatrix} F \\ c\cdot u - d \end{bmatrix},$$
+
+shortened to at most `max_step` times $\max(|z_i|, \text{floor})$ componentwise, and
+damped by backtracking: a trial $u + \lambda\Delta u$ is accepted when it returns to
+the section and its weighted residual
+$\|F_i/(\text{atol} + \text{rtol}|z_i|)\|_\infty$ falls by the Armijo factor
+$1 - 10^{-4}\lambda$ (or is already converged); otherwise $\lambda$ halves, eight
+times at most. Each iteration of the `lax.while_loop` evaluates the kernel once, so
+the compiled program holds one copy of it. Converged when the weighted residual is
+at most 1 (Deuflhard, *Newton Methods for Nonlinear Problems*, 2004, ch. 3).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+
+from ._coefficients import Coefficients
+from ._custom_types import Array, Bool, Float, Int
+from ._integrate import _Options, EventDrivenSolver, run_lanes
+from ._poincare import section_state
+from ._repr import pretty_repr
+from ._simulate import broadcast_inputs
+from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+
+
+_Z = np.array([0, 2, 3])  # the section coordinates in the state
+_MAX_HALVINGS = 8  # backtracking: lambda >= 2^-8
+
+
+class ShootingResult(eqx.Enumeration):
+    """Outcome of shooting ([`jaxwheel.periodic_orbit`][] and the other solvers on
+    the damped Newton of `jaxwheel._shooting`)."""
+
+    successful = ""
+    newton_failed = (
+        "Newton's method on P^k(z) - z did not converge (start closer to the orbit, or "
+        "from a simulated state after a longer transient)."
+    )
+    flow_failed = (
+        "The orbit did not return to the section (it may decay to the stuck state): "
+        "raise `t_max` or start elsewhere."
+    )
+
+
+@pretty_repr
+class Shooting(eqx.Module):
+    r"""Shooting by Newton's method on $F(z) = P^k(z) - z$ (module docstring of
+    `jaxwheel._shooting`).
+
+    Each iteration integrates once, returning $P^k(z)$ and $D_zP^k$ together (forward
+    mode); the step $\Delta z = -(D_zP^k - I)^{-1}F$ is shortened to at most
+    `max_step` times $\max(|z|, \text{floor})$ componentwise, and halved while the
+    trial point does not return to the section or does not lower the weighted
+    residual (backtracking). Converged when the weighted residual
+    $\|F_i/(\text{atol} + \text{rtol}|z_i|)\|_\infty \le 1$.
+
+    **Arguments:**
+
+    - `rtol`, `atol`: tolerances of the integrator. The map's Jacobian is accurate to
+        about 1e-3 relative at 1e-7 and 1e-6 at 1e-10.
+    - `newton_rtol`, `newton_atol`: convergence test of the residual.
+    - `max_iterations`: Newton iterations.
+    - `max_step`: the damping bound above.
+    - `t_max`: time allowed per return to the section [s].
+    - `trivial_tolerance`: above this distance of the trivial monodromy multiplier
+        from 1, a warning says the multipliers (and bifurcations detected from them)
+        are not trustworthy.
+    - `solver`: the event-driven integrator.
+    - `max_steps`, `max_events`: limits of one integration (static).
+    """
+
+    rtol: float = eqx.field(default=1e-10, static=True)
+    atol: float = eqx.field(default=1e-10, static=True)
+    newton_rtol: float = 1e-9
+    newton_atol: float = 1e-12
+    max_iterations: int = 30
+    max_step: float = 0.5
+    t_max: float = 20.0
+    trivial_tolerance: float = 1e-4
+    solver: EventDrivenSolver = EventDrivenSolver()
+    max_steps: int = eqx.field(default=1_000_000, static=True)
+    max_events: int = eqx.field(default=4096, static=True)
+
+    def __check_init__(self):
+        if not (0 < self.rtol < 1 and 0 < self.atol < 1):
+            raise ValueError("Shooting tolerances must lie in (0, 1).")
+        if not (self.max_iterations >= 1 and self.max_step > 0 and self.t_max > 0):
+            raise ValueError("Shooting needs max_iterations >= 1, max_step, t_max > 0.")
+
+    def _options(self, k: int) -> _Options:
+        return _Options(
+            rtol=float(self.rtol),
+            atol=float(self.atol),
+            max_steps=int(self.max_steps),
+            max_events=int(self.max_events),
+            num_saves=0,
+            record_events=True,
+            num_sections=int(k),
+            section="paper",
+        )
+
+    def _run(self, x0, params, dparams, *, t_end, k, transient=0.0, num_target=None):
+        out = _kernel(
+            jnp.asarray(x0, dtype=float),
+            params,
+            dparams,
+            jnp.asarray(t_end, dtype=float),
+            jnp.asarray(transient, dtype=float),
+            jnp.asarray(k if num_target is None else num_target, dtype=jnp.int32),
+            self.solver,
+            self._options(k),
+        )
+        return _Run(out)
+
+    def _weights(self, z):
+        return self.newton_atol + self.newton_rtol * np.abs(z)
+
+
+def system_of(params) -> AbstractFilippovSystem:
+    """The Filippov system of `params` (a wheelset's, or `params` itself)."""
+    if isinstance(params, AbstractFilippovSystem):
+        return params
+    return WheelsetSystem(Coefficients.of(params))
+
+
+def run_lane(x0, params, t_end, transient, num_target, solver, opts):
+    """One lane of the integrator from the state `x0` at t = 0 (mode by the
+    Filippov rules), stopping at `t_end` or after `num_target` section points
+    recorded from `transient` on."""
+    one = lambda v, dtype=x0.dtype: jnp.reshape(jnp.asarray(v, dtype), (1,))  # noqa: E731
+    # the entries (periodic_orbit, hunting_cycle, ...) checked the parameters: no
+    # runtime check here, so the shooting kernels hold no host callback (cacheable)
+    _, _, system, flat_x0, per_lane = broadcast_inputs(params, x0[None], check=False)
+    lanes = run_lanes(
+        system,
+        flat_x0,
+        one(0.0),
+        one(t_end),
+        jnp.full((1,), 2, jnp.int32),
+        one(0.0),
+        one(transient),
+        one(num_target, jnp.int32),
+        jnp.zeros((0,), x0.dtype),
+        None,
+        solver,
+        opts,
+        per_lane,
+    )
+    return jtu.tree_map(lambda a: a[0], lanes)
+
+
+class _RunOutput(eqx.Module):
+    # One lane of the integrator with five forward-mode tangents: index 0-3 of the
+    # leading tangent axis are the state directions e_0..e_3 of x0, index 4 the
+    # parameter direction.
+    x: Array
+    t: Array
+    mode: Array
+    result: Array
+    count: Array
+    points: Array
+    times: Array
+    num_events: Array
+    event_times: Array
+    event_states: Array
+    event_kinds: Array
+    event_modes: Array
+    event_force: Array
+    mode0: Array
+    dx: Array
+    dpoints: Array
+    dtimes: Array
+    devent_states: Array
+    devent_times: Array
+
+
+def _parts(x):
+    return tuple(x[..., i] for i in range(4))
+
+
+@eqx.filter_jit
+def _kernel(x0, params, dparams, t_end, transient, num_target, solver, opts):
+    def run(x0, params):
+        lanes = run_lane(x0, params, t_end, transient, num_target, solver, opts)
+        diff = (
+            lanes.x,
+            lanes.t,
+            lanes.section_points,
+            lanes.section_times,
+            lanes.event_states,
+            lanes.event_times,
+        )
+        aux = (
+            lanes.mode,
+            lanes.result,
+            lanes.section_count,
+            lanes.num_events,
+            lanes.event_kinds,
+            lanes.event_modes,
+        )
+        return diff, aux
+
+    basis = jnp.eye(4, dtype=x0.dtype)
+    dx0 = jnp.concatenate([basis, jnp.zeros((1, 4), x0.dtype)])
+    zero = jtu.tree_map(jnp.zeros_like, dparams)
+    dps = jtu.tree_map(lambda z, d: jnp.stack([z, z, z, z, d]), zero, dparams)
+
+    def tangent(dx, dp):
+        return jax.jvp(run, (x0, params), (dx, dp), has_aux=True)
+
+    primal, tangents, aux = jax.vmap(tangent, out_axes=(None, 0, None))(dx0, dps)
+    x, t, points, times, ev_x, ev_t = primal
+    mode, result, count, num_events, kinds, modes = aux
+    system = system_of(params)
+    force = system.switching_force(_parts(jnp.where(jnp.isfinite(ev_x), ev_x, 0.0)))
+    return _RunOutput(
+        x=x,
+        t=t,
+        mode=mode,
+        result=result,
+        count=count,
+        points=points,
+        times=times,
+        num_events=num_events,
+        event_times=ev_t,
+        event_states=ev_x,
+        event_kinds=kinds,
+        event_modes=modes,
+        event_force=force,
+        mode0=start_mode(system, _parts(x0)),
+        dx=tangents[0],
+        dpoints=tangents[2],
+        dtimes=tangents[3],
+        devent_states=tangents[4],
+        devent_times=tangents[5],
+    )
+
+
+class _Run:
+    """A kernel run on the host (numpy), events cut to their count."""
+
+    def __init__(self, out: _RunOutput):
+        # slice on the host: a device slice would compile once per event count
+        out = jtu.tree_map(np.asarray, out)
+        n = int(out.num_events)
+        self.x = out.x
+        self.t = float(out.t)
+        self.mode = int(out.mode)
+        self.result = int(out.result)
+        self.count = int(out.count)
+        self.points = out.points
+        self.times = out.times
+        self.event_times = out.event_times[:n]
+        self.event_states = out.event_states[:n]
+        self.event_kinds = out.event_kinds[:n]
+        self.event_modes = out.event_modes[:n]
+        self.event_force = out.event_force[:n]
+        self.mode0 = int(out.mode0)
+        self.dx = out.dx
+        self.dpoints = out.dpoints
+        self.dtimes = out.dtimes
+        self.devent_states = out.devent_states[:, :n]
+        self.devent_times = out.devent_times[:, :n]
+
+    @property
+    def ok(self) -> bool:
+        return self.result == 0
+
+    def previous_modes(self) -> np.ndarray:
+        """The mode before each event."""
+        return np.concatenate([[self.mode0], self.event_modes[:-1]]).astype(int)
+
+
+def at(params, where, mu):
+    """`params` with `where(params)` set to `mu` (unchanged where `where` is None)."""
+    if where is None:
+        return params
+    return eqx.tree_at(where, params, jnp.asarray(mu, dtype=jnp.result_type(float)))
+
+
+def measure(z, params, k: int, sh: Shooting, live=True):
+    r"""One period from the section point `z`: the differentiable values
+    `(F, T, amplitude, stick_time)` and undifferentiated diagnostics
+    `(ok, num_stick, margin, closeness)`: the signed arrival margin of the module
+    docstring and $\min |sR - F_s|/F_s$. A lane that is not `live` (finished, in a
+    vmapped loop) integrates for no time: under `vmap` every lane runs the body."""
+    x0 = section_state(z)
+    t_end = jnp.where(live, k * sh.t_max, 0.0)
+    lane = run_lane(x0, params, t_end, 0.0, k, sh.solver, sh._options(k))
+    ok = (lane.result == 0) & (lane.section_count >= k)
+    points = jnp.where(ok, lane.section_points, 0.0)
+    period = jnp.where(ok, lane.section_times[k - 1], 1.0)
+    residual = points[k - 1][_Z] - z
+    amplitude = jnp.max(points[:, 0])
+
+    system = system_of(params)
+    mode0 = start_mode(system, tuple(x0[i] for i in range(4)))
+    times, modes = lane.event_times, lane.event_modes
+    e = times.shape[0]
+    valid = (jnp.arange(e) < lane.num_events) & (times <= period * (1 + 1e-12))
+    times = jnp.where(valid, times, 0.0)
+    # a stick entered at T lasts as long as the one the period started in
+    first_end = jnp.where(mode0 == 0, times[0], 0.0)
+    nxt_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
+    nxt = jnp.concatenate([times[1:], jnp.zeros((1,), times.dtype)])
+    duration = jnp.where(nxt_valid, nxt - times, first_end)
+    entry = valid & (modes == 0)
+    stick = jnp.sum(jnp.where(entry, duration, 0.0))
+
+    previous = jnp.concatenate([mode0[None], modes[:-1]])
+    arrival = valid & (previous != 0)
+    states = jnp.where(valid[:, None], lane.event_states, 0.0)
+    force = jax.vmap(lambda x: system.switching_force(tuple(x[i] for i in range(4))))(
+        states
+    )
+    fs = system.stick_bound
+    relative = (previous * force - fs) / jnp.maximum(fs, 1e-300)
+    # signed: > 0 when every arrival crosses, < 0 when one sticks
+    margin = jnp.min(jnp.where(arrival, relative, jnp.inf))
+    # unsigned: how close the event sequence is to changing
+    closeness = jnp.min(jnp.where(arrival, jnp.abs(relative), jnp.inf))
+    diagnostics = (
+        ok,
+        jnp.sum(entry).astype(jnp.int32),
+        jax.lax.stop_gradient(margin),
+        jax.lax.stop_gradient(closeness),
+    )
+    return (residual, period, amplitude, stick), diagnostics
+
+
+class CycleEval(eqx.Module):
+    r"""The kernel at one $u = (z, \mu)$ (module docstring)."""
+
+    residual: Float[Array, " 3"]
+    jacobian: Float[Array, "3 4"]  # d F / d(z, mu)
+    period: Float[Array, ""]
+    amplitude: Float[Array, ""]
+    stick_time: Float[Array, ""]
+    num_stick: Int[Array, ""]
+    margin: Float[Array, ""]
+    closeness: Float[Array, ""]
+    ok: Bool[Array, ""]
+
+
+def evaluate(u, params, where, k: int, sh: Shooting) -> CycleEval:
+    """$F$, its Jacobian in $(z, \\mu)$ and the period's measures at `u`."""
+    basis = jnp.eye(4, dtype=u.dtype)
+
+    def f(v):
+        out, diag = measure(v[:3], at(params, where, v[3]), k, sh)
+        return out, diag
+
+    def jvp(d):
+        return jax.jvp(f, (u,), (d,), has_aux=True)
+
+    values, columns, diag = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
+    residual, period, amplitude, stick = values
+    ok, num_stick, margin, closeness = diag
+    jac = columns[0].T
+    return CycleEval(
+        residual=jnp.where(ok, residual, jnp.inf),
+        jacobian=jnp.where(ok, jac, 0.0),
+        period=period,
+        amplitude=amplitude,
+        stick_time=stick,
+        num_stick=num_stick,
+        margin=margin,
+        closeness=closeness,
+        ok=ok,
+    )
+
+
+def weighted_residual(ev: CycleEval, u, sh: Shooting):
+    scale = sh.newton_atol + sh.newton_rtol * jnp.abs(u[:3])
+    return jnp.where(ev.ok, jnp.max(jnp.abs(ev.residual) / scale), jnp.inf)
+
+
+class NewtonSolution(eqx.Module):
+    """The damped Newton's result (module docstring)."""
+
+    u: Float[Array, " 4"]
+    eval: CycleEval
+    steps: Int[Array, ""]  # accepted Newton steps
+    evaluations: Int[Array, ""]
+    result: Int[Array, ""]  # a ShootingResult value
+
+
+def _direction(ev: CycleEval, u, c, d, sh: Shooting):
+    a = jnp.concatenate([ev.jacobian, c[None]], axis=0)
+    rhs = -jnp.concatenate([ev.residual, (c @ u - d)[None]])
+    du = jnp.linalg.solve(a, rhs)
+    du = jnp.where(jnp.all(jnp.isfinite(du)), du, 0.0)
+    z = u[:3]
+    floor = 1e-2 * jnp.max(jnp.abs(z)) + 1e-12
+    bound = sh.max_step * jnp.concatenate(
+        [jnp.maximum(jnp.abs(z), floor), jnp.maximum(jnp.abs(u[3:]), 1.0)]
+    )
+    scale = jnp.minimum(1.0, jnp.min(bound / jnp.maximum(jnp.abs(du), 1e-300)))
+    return scale * du
+
+
+def newton(
+    u0, c, d, params, where, k: int, sh: Shooting, active=True
+) -> NewtonSolution:
+    r"""Damped Newton on $\{F(u) = 0,\ c\cdot u = d\}$ from `u0` (module docstring).
+    Traceable: `u0`, `c`, `d` and `params` may be batched or traced; a lane that is
+    not `active` returns at once (result `newton_failed`)."""
+    u0 = jnp.asarray(u0, dtype=float)
+    c = jnp.asarray(c, dtype=u0.dtype)
+    d = jnp.asarray(d, dtype=u0.dtype)
+    running, done, failed, no_flow = 0, 1, 2, 3
+    empty = jax.eval_shape(lambda: evaluate(u0, params, where, k, sh))
+    ev0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), empty)
+
+    def constraint_ok(u):
+        return jnp.abs(c @ u - d) <= 1e-10 * (jnp.abs(d) + jnp.abs(c) @ jnp.abs(u))
+
+    def cond(carry):
+        return carry[-1] == running
+
+    def body(carry):
+        u, ev, du, lam, steps, evals, status = carry
+        first = evals == 0
+        trial = jnp.where(first, u, u + lam * du)
+        ev_t = evaluate(trial, params, where, k, sh, status == running)
+        norm = jnp.where(first, jnp.inf, weighted_residual(ev, u, sh))
+        norm_t = weighted_residual(ev_t, trial, sh)
+        accept = ev_t.ok & (first | (norm_t <= (1 - 1e-4 * lam) * norm) | (norm_t <= 1))
+        converged = accept & (norm_t <= 1) & constraint_ok(trial)
+        new_u = jnp.where(accept, trial, u)
+        new_ev = jtu.tree_map(lambda a, b: jnp.where(accept, a, b), ev_t, ev)
+        new_du = jnp.where(accept, _direction(ev_t, trial, c, d, sh), du)
+        new_steps = steps + (accept & ~first).astype(jnp.int32)
+        new_lam = jnp.where(accept, 1.0, 0.5 * lam)
+        status = jnp.where(
+            converged,
+            done,
+            jnp.where(
+                first & ~ev_t.ok,
+                no_flow,
+                jnp.where(
+                    (new_lam < 2.0**-_MAX_HALVINGS) | (new_steps >= sh.max_iterations),
+                    failed,
+                    running,
+                ),
+            ),
+        )
+        status = status.astype(jnp.int32)
+        return new_u, new_ev, new_du, new_lam, new_steps, evals + 1, status
+
+    zero = jnp.asarray(0, jnp.int32)
+    status0 = jnp.where(active, running, failed).astype(jnp.int32)
+    init = (
+        u0,
+        ev0,
+        jnp.zeros_like(u0),
+        jnp.asarray(1.0, u0.dtype),
+        zero,
+        zero,
+        status0,
+    )
+    u, ev, _, _, steps, evals, status = jax.lax.while_loop(cond, body, init)
+    result = jnp.where(
+        status == done,
+        ShootingResult.successful._value,
+        jnp.where(
+            status == no_flow,
+            ShootingResult.flow_failed._value,
+            ShootingResult.newton_failed._value,
+        ),
+    )
+    return NewtonSolution(u=u, eval=ev, steps=steps, evaluations=evals, result=result)

@@ -1,0 +1,169 @@
+"""The nonlinear critical speed in JAX: the fold's defining system, jit/vmap/grad.
+
+Independent references: the closed-form fold of cycles of a Bautin normal form
+(run through the same shooting as a Filippov system without friction); the host
+pseudo-arclength continuation of `continue_cycles`, which locates the fold by the
+sign change of its tangent's speed component (`test_periodic`); central finite
+differences of the critical speed itself; single calls against the vmapped batch.
+"""
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_periodic import bautin
+
+import jaxwheel as jw
+
+
+P = jw.WheelsetParams()
+SUCCESS = jw.CriticalSpeedResult.successful
+
+
+@pytest.fixture(scope="module")
+def default():
+    return jw.critical_speed(P)
+
+
+def test_default_critical_speed(default):
+    # README and docs/model.md: 44.445005 m/s (the fold), 44.514706 m/s (stick
+    # phases appear), V_H = 44.3788; stated to the last digit shown
+    assert default.result == SUCCESS
+    assert abs(float(default.speed) - 44.445005) < 1e-6
+    assert abs(float(default.crossing_sliding_speed) - 44.514706) < 1e-6
+    assert abs(float(default.hopf_speed) - 44.37880) < 1e-5
+    # at a fold the map has the multiplier 1 (to the Jacobian's 1e-6 accuracy at
+    # the default shooting tolerance 1e-10)
+    assert abs(float(np.max(np.abs(default.map_multipliers))) - 1) < 1e-6
+    assert float(default.stick_time) > 0 and float(default.amplitude) > 0
+    assert float(default.state[1]) == 0.0
+    assert float(default.approach_speed) > float(default.speed)
+
+
+def test_bautin_fold_closed_form():
+    # r' = r(mu + r^2 - r^4): cycles r^2 = (1 +- sqrt(1 + 4 mu))/2 fold at
+    # mu = -1/4, r = 1/sqrt(2); the search starts on the stable cycle r = 1 at mu = 0
+    system = bautin(0.0, 1.0, -1.0)
+    cs = jw.critical_speed(
+        system, where=lambda s: s.mu, start_speed=0.0, guess=[0.9, 0.0, 0.0]
+    )
+    assert cs.result == SUCCESS
+    # the fold's speed is quadratic in the amplitude error: both to 1e-8
+    assert abs(float(cs.speed) + 0.25) < 1e-8
+    assert abs(float(cs.amplitude) - np.sqrt(0.5)) < 1e-6
+    assert abs(float(cs.period) - 2 * np.pi) < 1e-8
+    # d mu*/dc at the fold: mu* = -c^2/(4 d) for r' = r(mu + c r^2 + d r^4), so
+    # d mu*/dc = -c/(2d) = 1/2 and d mu*/dd = c^2/(4 d^2) = 1/4
+    grad = jax.grad(
+        lambda s: jw.critical_speed(
+            s, where=lambda s: s.mu, start_speed=0.0, guess=[0.9, 0.0, 0.0]
+        ).speed
+    )(system)
+    assert abs(float(grad.c) - 0.5) < 1e-6
+    assert abs(float(grad.d) - 0.25) < 1e-6
+    assert float(grad.mu) == 0.0  # the continued parameter itself
+
+
+def test_derivatives_against_central_differences(default):
+    def speed(p):
+        return jw.critical_speed(p, start=default, hopf=False).speed
+
+    grad = jax.grad(speed)(P)
+    # README: dV*/dF_s = -1.566e-4 (m/s)/N
+    assert abs(float(grad.static_friction) + 1.566e-4) < 5e-8
+    jac = jax.jit(jax.jacfwd(speed))(P)
+    # central differences with steps where truncation (~h^2) and the fold's
+    # location error (~1e-10 m/s) are both below 1e-5 of the derivative
+    for name, h in (
+        ("static_friction", 2.0),
+        ("conicity", 1e-4),
+        ("spring_stiffness", 1e3),
+    ):
+        v = float(getattr(P, name))
+        fd = (
+            float(speed(P.replace(**{name: v + h})))
+            - float(speed(P.replace(**{name: v - h})))
+        ) / (2 * h)
+        assert float(getattr(grad, name)) == pytest.approx(fd, rel=1e-4), name
+        assert float(getattr(jac, name)) == pytest.approx(
+            float(getattr(grad, name)), rel=1e-12
+        )
+    assert float(grad.speed) == 0.0
+
+
+def test_vmap_equals_single_calls_and_no_retrace(default):
+    conicities = [0.12, 0.2, 0.3]
+    stacked = jw.stack_params([P.replace(conicity=c) for c in conicities])
+    batch = jax.jit(jax.vmap(lambda p: jw.critical_speed(p)))(stacked)
+    assert batch.speed.shape == (3,)
+    for i, c in enumerate(conicities):
+        one = jw.critical_speed(P.replace(conicity=c))
+        assert one.result == SUCCESS
+        # the same loop, batched: equal to rounding in the event location
+        assert abs(float(batch.speed[i]) - float(one.speed)) < 1e-9
+        assert abs(float(batch.hopf_speed[i]) - float(one.hopf_speed)) < 1e-9
+    # the issue's band widths (V* - V_H): 0.092 m/s at 0.12, 0.0057 at 0.30
+    width = np.asarray(batch.speed - batch.hopf_speed)
+    assert abs(width[0] - 0.092) < 1e-3 and abs(width[2] - 0.0057) < 1e-4
+    # new parameter values reuse the compiled search
+    from jaxwheel._critical import _critical_speed
+
+    size = _critical_speed._cached._cache_size()
+    jw.critical_speed(P.replace(static_friction=1300.0))
+    assert _critical_speed._cached._cache_size() == size
+
+
+@pytest.mark.parametrize(
+    "field, values",
+    [
+        ("conicity", [0.03, 0.05, 0.08, 0.1, 0.4, 0.6]),
+        ("static_friction", [800.0, 2500.0]),
+        ("spring_stiffness", [0.5e6, 3e6]),
+    ],
+)
+def test_parameter_range(field, values):
+    # the issue's range: each lane finds its fold or says there is none, in one
+    # vmapped call, without raising; a found fold lies above V_H with multiplier 1
+    base = P.replace(kinetic_friction=800.0) if field == "static_friction" else P
+    stacked = jw.stack_params([base.replace(**{field: v}) for v in values])
+    cs = jax.vmap(lambda p: jw.critical_speed(p))(stacked)
+    codes = np.asarray(cs.result._value)
+    ok = codes == SUCCESS._value
+    no_fold = codes == jw.CriticalSpeedResult.no_fold._value
+    assert np.all(ok | no_fold), codes
+    speed = np.asarray(cs.speed)
+    assert np.all(np.isnan(speed[~ok]))
+    assert np.all(speed[ok] > np.asarray(cs.hopf_speed)[ok])
+    mult = np.max(np.abs(np.asarray(cs.map_multipliers)[ok]), axis=-1)
+    np.testing.assert_allclose(mult, 1.0, atol=1e-5)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="transient"):
+        jw.critical_speed(P, transient=-1.0)
+    with pytest.raises(ValueError, match="guess"):
+        jw.critical_speed(P, guess=[0.01, 0.0])
+    with pytest.raises(ValueError, match="start_speed"):
+        jw.critical_speed(bautin(0.0, 1.0, -1.0), where=lambda s: s.mu)
+    with pytest.raises(ValueError, match="min_amplitude"):
+        jw.FoldSearch(min_amplitude=2.0)
+    with pytest.raises(ValueError, match="speed"):
+        jw.critical_speed(P.replace(speed=-1.0))
+
+
+def test_no_threads_in_the_package():
+    root = pathlib.Path(jw.__file__).parent
+    for path in root.rglob("*.py"):
+        text = path.read_text()
+        for name in ("threading", "concurrent"):
+            assert f"import {name}" not in text, path
+            assert f"from {name}" not in text, path
+
+
+def test_start_failure_is_a_code_not_an_exception():
+    # from the stuck state there is no cycle to start from: a code, NaN
+    cs = jw.critical_speed(P, x0=jnp.zeros(4), hopf=False)
+    assert cs.result == jw.CriticalSpeedResult.start_failed
+    assert np.isnan(float(cs.speed))
