@@ -54,6 +54,7 @@ MODULE_AREAS = {
     "jaxwheel._hopf": "Stationary states & Hopf",
     "jaxwheel._lyapunov_coefficient": "Stationary states & Hopf",
     "jaxwheel._continuation": "Continuation",
+    "jaxwheel._lens": "Continuation",
     "jaxwheel._simulate": "Simulation & Poincare maps",
     "jaxwheel._poincare": "Simulation & Poincare maps",
     "jaxwheel._integrate": "Simulation & Poincare maps",

@@ -28,7 +28,9 @@ from ._contact import (  # noqa: E402
     resultant_creep_force as resultant_creep_force,
 )
 from ._continuation import (  # noqa: E402
+    AbstractBranch as AbstractBranch,
     AbstractContinuationAlgorithm as AbstractContinuationAlgorithm,
+    bifurcation_name as bifurcation_name,
     Branch as Branch,
     continuation as continuation,
     ContinuationStop as ContinuationStop,
@@ -77,6 +79,10 @@ from ._integrate import (  # noqa: E402
     GeneralSection as GeneralSection,
     initial_mode as initial_mode,
 )
+from ._lens import (  # noqa: E402
+    as_lens as as_lens,
+    lens_fields as lens_fields,
+)
 from ._lyapunov import (  # noqa: E402
     FilippovFlow as FilippovFlow,
     flow_largest_exponent as flow_largest_exponent,
@@ -121,13 +127,10 @@ from ._params import (  # noqa: E402
     WheelsetParams as WheelsetParams,
 )
 from ._periodic import (  # noqa: E402
-    bifurcation_name as bifurcation_name,
     continue_cycles as continue_cycles,
-    CycleBifurcation as CycleBifurcation,
     CycleBranch as CycleBranch,
     CycleContinuation as CycleContinuation,
     CycleSpecialPoint as CycleSpecialPoint,
-    CycleStop as CycleStop,
     periodic_orbit as periodic_orbit,
     PeriodicOrbit as PeriodicOrbit,
     Shooting as Shooting,

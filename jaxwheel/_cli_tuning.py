@@ -89,7 +89,7 @@ def _parse_bounds(items, free) -> dict:
     for name in bounds:
         if name not in free:
             raise CommandError(
-                f"--bounds names {name!r}, which is not in --free {free}."
+                f"--bounds names {name!r}, which is not in --parameter {free}."
             )
     return bounds
 
@@ -168,11 +168,14 @@ def register(subparsers) -> None:
     )
     _common(tun)
     tun.add_argument(
+        "--parameter",
         "--free",
+        dest="free",
         nargs="+",
         required=True,
         metavar="NAME",
-        help="the WheelsetParams fields to optimise over",
+        help="the WheelsetParams fields to optimise over (as diagram's --parameter; "
+        "--free is the old spelling)",
     )
     tun.add_argument(
         "--bounds",

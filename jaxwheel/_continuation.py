@@ -18,21 +18,26 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int, PyTree
 
+from ._lens import as_lens, Where
 from ._repr import pretty_repr
 
 
 Field = Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]]
 """A vector field `f(x, params) -> dx/dt` with `x` a 1-D array."""
 
-Lens = Callable[[PyTree], Array]
-"""Selects one scalar array leaf of the parameters, e.g. `lambda p: p.speed`."""
-
 
 class SpecialPoint(enum.IntEnum):
-    r"""Kind of a special point of a [`jaxwheel.Branch`][] (`NONE` pads the arrays).
+    r"""Kind of a special point of a branch, of equilibria ([`jaxwheel.Branch`][]) or
+    of cycles ([`jaxwheel.CycleBranch`][]); `NONE` pads the arrays.
 
-    `FOLD`: $f_x$ singular and $\mu$ extremal along the branch; `HOPF`: a simple
-    pair $\pm i\omega$ of eigenvalues of $f_x$.
+    Equilibria: `FOLD`, $f_x$ singular and $\mu$ extremal along the branch; `HOPF`, a
+    simple pair $\pm i\omega$ of eigenvalues of $f_x$. Cycles: `FOLD`, a multiplier
+    $+1$ and $\mu$ extremal; `PERIOD_DOUBLING`, a multiplier $-1$;
+    `NEIMARK_SACKER`, a complex pair on the unit circle; `SYMMETRY_BREAKING`, a
+    multiplier $-1$ of the half map of a symmetric cycle; `CROSSING_SLIDING`, the
+    orbit reaches the boundary of the stick region (see
+    [`jaxwheel.CycleContinuation`][]). The values are fixed (0 to 6): branches store
+    them as integers.
 
     **Example:**
 
@@ -46,10 +51,32 @@ class SpecialPoint(enum.IntEnum):
     NONE = 0
     FOLD = 1
     HOPF = 2
+    PERIOD_DOUBLING = 3
+    NEIMARK_SACKER = 4
+    SYMMETRY_BREAKING = 5
+    CROSSING_SLIDING = 6
+
+
+def bifurcation_name(kind: int) -> str:
+    """The identifier of a special point's kind: `"fold"`, `"hopf"`,
+    `"period_doubling"`, `"neimark_sacker"`, `"symmetry_breaking"` or
+    `"crossing_sliding"` (the lower-case name of the [`jaxwheel.SpecialPoint`][]).
+
+    **Arguments:**
+
+    - `kind`: a [`jaxwheel.SpecialPoint`][] or its integer value, not `NONE`.
+
+    **Returns:** the name, a string.
+    """
+    kind = SpecialPoint(int(kind))
+    if kind == SpecialPoint.NONE:
+        raise ValueError("SpecialPoint.NONE (padding) has no bifurcation name.")
+    return kind.name.lower()
 
 
 class ContinuationStop(eqx.Enumeration):
-    """Why a continuation run stopped (`Branch.stop`).
+    """Why a continuation run stopped (`Branch.stop`, `CycleBranch.stop`). The last
+    three occur for cycles only.
 
     **Example:**
 
@@ -64,9 +91,20 @@ class ContinuationStop(eqx.Enumeration):
     parameter_bound = "The parameter reached a bound of the run."
     step_size_too_small = (
         "The corrector failed with a step below `ds_min` (a branch point, a singular "
-        "Jacobian, or a too-large `ds_min`)."
+        "Jacobian, or a too-large `ds_min`; a cycle may also vanish, e.g. into the "
+        "stuck state or a grazing)."
     )
     initial_point_failed = "Newton's method did not converge at the initial point."
+    stop_point = "A special point listed in `stop_at` was located."
+    period_limit = (
+        "The period exceeded `period_limit` times the first one: the branch approaches "
+        "a homoclinic orbit (for the wheelset: to the stuck set)."
+    )
+    branch_point = (
+        "The branch reached the one it bifurcated from: a doubled branch a cycle that "
+        "repeats after half its returns, an asymmetric branch a symmetric cycle (the "
+        "period-doubling or symmetry-breaking point, see `switch_branch`)."
+    )
 
 
 def _as_float(x):
@@ -75,10 +113,60 @@ def _as_float(x):
 
 @pretty_repr
 class AbstractContinuationAlgorithm(eqx.Module):
-    """Base class of the continuation algorithms (the method, not the run options,
-    which are arguments of [`jaxwheel.continuation`][]). The one implementation is
-    [`jaxwheel.PseudoArclength`][]; it has no fields or methods of its own.
+    r"""Base class of the continuation algorithms (the method and its knobs; the run
+    options are arguments of [`jaxwheel.continuation`][] and
+    [`jaxwheel.continue_cycles`][]): [`jaxwheel.PseudoArclength`][] for equilibria,
+    [`jaxwheel.CycleContinuation`][] for cycles.
+
+    Both control the step the same way, with these fields: a step of arclength
+    $\Delta s$ = `ds` in the $\theta$-weighted norm
+    $\|(x, \mu)\|_\theta^2 = \frac{\theta}{n}|x|^2 + (1 - \theta)\mu^2$ (cycles
+    measure $x$ relative to the cycle's size) is accepted or rejected; after an
+    accepted one whose corrector took at most `fast_steps` iterations it grows,
+    $\Delta s \leftarrow \min(\text{grow}\,\Delta s,\ \text{ds\_max})$; after a
+    rejected one it shrinks, $\Delta s \leftarrow \text{shrink}\,\Delta s$, and the run
+    stops below `ds_min`.
+
+    - `ds`, `ds_min`, `ds_max`: initial, smallest and largest step (array leaves:
+      new values do not recompile).
+    - `theta`: weight of the state in the arclength norm, in (0, 1).
+    - `grow`, `shrink`: step factors after an easy and after a failed correction,
+      `grow >= 1`, `0 < shrink < 1`.
+    - `fast_steps`: corrector iterations at or below which the step grows.
     """
+
+    ds: eqx.AbstractVar[Array]
+    ds_min: eqx.AbstractVar[Array]
+    ds_max: eqx.AbstractVar[Array]
+    theta: eqx.AbstractVar[Array]
+    grow: eqx.AbstractVar[Array]
+    shrink: eqx.AbstractVar[Array]
+    fast_steps: eqx.AbstractVar[int]
+
+    def __check_init__(self):
+        name = type(self).__name__
+        try:
+            ds, lo, hi, theta, grow, shrink = (
+                float(v)
+                for v in (
+                    self.ds,
+                    self.ds_min,
+                    self.ds_max,
+                    self.theta,
+                    self.grow,
+                    self.shrink,
+                )
+            )
+        except (jax.errors.ConcretizationTypeError, TypeError):
+            return  # traced values: not checked
+        if not (0 < lo <= ds <= hi):
+            raise ValueError(f"{name} needs 0 < ds_min <= ds <= ds_max.")
+        if not (0 < theta < 1):
+            raise ValueError(f"{name}.theta must lie in (0, 1).")
+        if not (grow >= 1 and 0 < shrink < 1):
+            raise ValueError(f"{name} needs grow >= 1 and 0 < shrink < 1.")
+        if int(self.fast_steps) != self.fast_steps or self.fast_steps < 0:
+            raise ValueError(f"{name}.fast_steps must be an integer >= 0.")
 
 
 class PseudoArclength(AbstractContinuationAlgorithm):
@@ -103,12 +191,11 @@ class PseudoArclength(AbstractContinuationAlgorithm):
 
     **Arguments:**
 
-    - `ds`: initial step, in the $\theta$-norm (this and the next five are array
-      leaves: changing them does not recompile).
-    - `ds_min`, `ds_max`: bounds of the step.
-    - `theta`: weight of the state in the arclength norm, in (0, 1).
-    - `grow`, `shrink`: step factors after an easy and after a failed correction.
-    - `fast_steps`: Newton iterations at or below which the step grows.
+    - `ds`, `ds_min`, `ds_max`, `theta`, `grow`, `shrink`, `fast_steps`: the step
+      control, shared with [`jaxwheel.CycleContinuation`][] (see
+      [`jaxwheel.AbstractContinuationAlgorithm`][]); `ds` is measured in the
+      $\theta$-norm, and the first six are array leaves: changing them does not
+      recompile.
     - `solver`: root finder of the corrector.
     - `refine_solver`: root finder of the fold and Hopf defining systems.
     - `max_newton_steps`: iteration limit of both.
@@ -138,31 +225,43 @@ class PseudoArclength(AbstractContinuationAlgorithm):
     refine_solver: optx.AbstractRootFinder = optx.Newton(rtol=1e-12, atol=1e-12)
     max_newton_steps: int = eqx.field(default=32, static=True)
 
-    def __check_init__(self):
-        try:
-            ds, lo, hi, theta, grow, shrink = (
-                float(v)
-                for v in (
-                    self.ds,
-                    self.ds_min,
-                    self.ds_max,
-                    self.theta,
-                    self.grow,
-                    self.shrink,
-                )
-            )
-        except (jax.errors.ConcretizationTypeError, TypeError):
-            return  # traced values: not checked
-        if not (0 < lo <= ds <= hi):
-            raise ValueError("PseudoArclength needs 0 < ds_min <= ds <= ds_max.")
-        if not (0 < theta < 1):
-            raise ValueError("PseudoArclength.theta must lie in (0, 1).")
-        if not (grow >= 1 and 0 < shrink < 1):
-            raise ValueError("PseudoArclength needs grow >= 1 and 0 < shrink < 1.")
+
+@pretty_repr
+class AbstractBranch(eqx.Module):
+    r"""Base class of the continuation results: a branch of equilibria
+    ([`jaxwheel.Branch`][]) or of cycles ([`jaxwheel.CycleBranch`][]). Both answer
+    the same questions with the same names:
+
+    - `parameter`: $\mu$ at each point; `states`: the state(s) there (the equilibrium;
+      the cycle's section states); `stable`: whether the point is stable;
+      `num_points`: how many points are valid.
+    - `special_kind` ([`jaxwheel.SpecialPoint`][] values), `special_parameter`,
+      `special_index` (the special point lies between the branch points `index` and
+      `index + 1`) and `num_special`: the located special points.
+    - `stop`: a [`jaxwheel.ContinuationStop`][], why the run ended.
+
+    **Example:**
+
+    ```python
+    k = int(branch.num_special)  # any branch
+    fold = branch.special_kind[:k] == jw.SpecialPoint.FOLD
+    folds = branch.special_parameter[:k][fold]
+    ```
+    """
+
+    parameter: eqx.AbstractVar[Float[Array, " points"]]
+    states: eqx.AbstractVar[Float[Array, "points ..."]]
+    stable: eqx.AbstractVar[Bool[Array, " points"]]
+    num_points: eqx.AbstractVar[Int[ArrayLike, ""]]
+    special_kind: eqx.AbstractVar[Int[Array, " special"]]
+    special_parameter: eqx.AbstractVar[Float[Array, " special"]]
+    special_index: eqx.AbstractVar[Int[Array, " special"]]
+    num_special: eqx.AbstractVar[Int[ArrayLike, ""]]
+    stop: eqx.AbstractVar[ContinuationStop]
 
 
 @pretty_repr(codes={"special_kind": SpecialPoint})
-class Branch(eqx.Module):
+class Branch(AbstractBranch):
     r"""A branch of equilibria, with fixed shapes.
 
     Arrays of length `max_points` hold the first `num_points` points; the rest is
@@ -263,7 +362,7 @@ def _sorted_eigenvalues(jac: Float[Array, "n n"]) -> Complex[Array, " n"]:
     return eig[jnp.argsort(-eig.real)]
 
 
-def lens_mask(params: PyTree, where: Lens) -> PyTree:
+def lens_mask(params: PyTree, where: Where) -> PyTree:
     """A pytree like `params` of boolean scalars, `True` at the leaf `where` selects.
 
     The solvers take the lens in this form, as data rather than as a function, so a
@@ -271,7 +370,7 @@ def lens_mask(params: PyTree, where: Lens) -> PyTree:
     does not recompile.
     """
     false = jtu.tree_map(lambda _: False, params)
-    return jtu.tree_map(jnp.asarray, eqx.tree_at(where, false, True))
+    return jtu.tree_map(jnp.asarray, eqx.tree_at(as_lens(where, params), false, True))
 
 
 def set_by_mask(params: PyTree, mask: PyTree, value: ArrayLike) -> PyTree:
@@ -661,7 +760,7 @@ def continuation(
     f: Field,
     x0: ArrayLike,
     params: PyTree,
-    where: Lens,
+    where: Where,
     algorithm: AbstractContinuationAlgorithm = PseudoArclength(),
     *,
     max_points: int = 200,
@@ -703,7 +802,8 @@ def continuation(
     - `x0`: an (approximate) equilibrium at `where(params)`.
     - `params`: any pytree of parameters (a `WheelsetParams`, a dict, an array...).
     - `where`: lens selecting the scalar leaf to continue in, as for
-      `equinox.tree_at`.
+      `equinox.tree_at` (`lambda p: p.conicity`), or its field name (`"conicity"`,
+      a dict key for a dict).
     - `algorithm`: the continuation method, e.g. [`jaxwheel.PseudoArclength`][].
     - `max_points`: length of the output arrays (including the first point).
     - `parameter_bounds`: `(lower, upper)` for $\mu$.
@@ -733,13 +833,19 @@ def continuation(
     if max_points < 1 or max_special < 1:
         raise ValueError("max_points and max_special must be positive.")
     if not isinstance(algorithm, PseudoArclength):
+        hint = (
+            " (it continues cycles: use jaxwheel.continue_cycles)"
+            if isinstance(algorithm, AbstractContinuationAlgorithm)
+            else ""
+        )
         raise NotImplementedError(
-            f"{type(algorithm).__name__} is not a supported continuation algorithm."
+            f"{type(algorithm).__name__} is not an algorithm for equilibria{hint}."
         )
     x0 = jnp.asarray(x0, dtype=float)
     if x0.ndim != 1:
         raise ValueError(f"x0 must be a 1-D array, got shape {x0.shape}.")
     params = _float_leaves(params)
+    where = as_lens(where, params)
     mu0 = jnp.asarray(where(params), dtype=float)
     if mu0.shape != ():
         raise ValueError(f"where must select a scalar leaf, got shape {mu0.shape}.")

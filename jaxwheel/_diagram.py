@@ -45,6 +45,7 @@ from ._classify import (
 )
 from ._custom_types import Array, Float, Int
 from ._integrate import EventDrivenSolver
+from ._lens import lens_fields, Where
 from ._lyapunov import lyapunov_spectrum
 from ._params import field_names, WheelsetParams
 from ._poincare import _run_section
@@ -593,7 +594,7 @@ def diagram(
     params: WheelsetParams,
     values: Float[Any, " nval"],
     *,
-    parameter: str = "speed",
+    where: Where = "speed",
     x0: Float[Any, "nic 4"] = ((0.01, 0.0, 0.0, 0.0),),
     mirror: bool = True,
     directions: tuple[str, ...] = ("up", "down"),
@@ -621,9 +622,11 @@ def diagram(
 
     **Arguments:**
 
-    - `params`: the other parameters; `parameter` names the swept field (any
-        `WheelsetParams` field: speed, conicity, static_friction, ...).
+    - `params`: the other parameters.
     - `values`: the grid (sorted increasing here).
+    - `where`: the swept field (any `WheelsetParams` field: speed, conicity,
+        static_friction, ...), by name (`"conicity"`) or lens (`lambda p:
+        p.conicity`); the result's `parameter` is its name.
     - `x0`: initial states, shape `(nic, 4)`; with `mirror` their mirrors $-x_0$ are
         added (the model is mirror-symmetric, so asymmetric attractors come in
         pairs). In a sweep each mirror run starts every grid value from the mirror
@@ -662,10 +665,10 @@ def diagram(
     plot_diagram(diag).savefig("diagram.png")
     ```
     """
-    if parameter not in field_names():
-        raise ValueError(
-            f"parameter must be a WheelsetParams field, got {parameter!r}."
-        )
+    fields = lens_fields(params, where)
+    if len(fields) != 1:
+        raise ValueError(f"where must select one field to sweep, got {fields}.")
+    (parameter,) = fields
     directions = tuple(directions)
     if not directions or any(d not in _DIRECTIONS for d in directions):
         raise ValueError(f"directions must be a subset of {_DIRECTIONS}.")

@@ -27,6 +27,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Complex, Float, PyTree
 
 from ._continuation import lens_mask, set_by_mask
+from ._lens import as_lens, Where
 from ._lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficient
 from ._model import mode_field
 from ._params import check_params, WheelsetParams
@@ -354,7 +355,7 @@ _boundary_hopf = eqx.filter_jit(_boundary_hopf_impl)
 
 def boundary_hopf(
     params: WheelsetParams,
-    where: Callable[[WheelsetParams], Array] = _speed,
+    where: Where = _speed,
     *,
     guess: ArrayLike | None = None,
     search: tuple[float, float] | None = None,
@@ -378,7 +379,7 @@ def boundary_hopf(
     **Arguments:**
 
     - `params`: the wheelset parameters (other values held fixed).
-    - `where`: lens of the located parameter.
+    - `where`: lens of the located parameter, or its field name (`"conicity"`).
     - `guess`: Newton's start (default: the current `where(params)`).
     - `search`: `(low, high)`: start instead from the first sign change of $B$ over
       `num_search` points (geometric spacing if both are positive), and keep Newton's
@@ -398,6 +399,7 @@ def boundary_hopf(
         jw.WheelsetParams(static_friction=fs), guess=44.0).parameter)(1200.0)
     ```
     """
+    where = as_lens(where, params)
     if guess is None:
         guess = where(params)
     guess = jnp.asarray(guess, dtype=float)
@@ -455,7 +457,7 @@ def smooth_hopf(
     f: Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]],
     x0: ArrayLike,
     params: PyTree,
-    where: Callable[[PyTree], Array],
+    where: Where,
     *,
     guess: ArrayLike | None = None,
     search: tuple[float, float] | None = None,
@@ -480,7 +482,8 @@ def smooth_hopf(
     - `f`: the field `f(x, params)`, smooth near the equilibrium.
     - `x0`: an equilibrium guess, reused as Newton's start at every $\mu$.
     - `params`: any pytree passed to `f` (other values held fixed).
-    - `where`: lens of the located parameter $\mu$ in `params`.
+    - `where`: lens of the located parameter $\mu$ in `params`, or its field name
+        (a key for a dict).
     - `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw`: as
         [`jaxwheel.boundary_hopf`][] (`solver` and `max_steps` also serve the
         equilibrium solve).
@@ -502,6 +505,7 @@ def smooth_hopf(
     ```
     """
     x0 = jnp.asarray(x0, dtype=float)
+    where = as_lens(where, params)
     if guess is None:
         guess = where(params)
     guess = jnp.asarray(guess, dtype=float)
@@ -545,7 +549,7 @@ def friction_free_params(params: WheelsetParams) -> WheelsetParams:
 
 def friction_free_hopf(
     params: WheelsetParams,
-    where: Callable[[WheelsetParams], Array] = _speed,
+    where: Where = _speed,
     **kwargs,
 ) -> HopfPoint:
     r"""Hopf point of the friction-free wheelset ($F_s = F_k = 0$) at its equilibrium
@@ -560,7 +564,7 @@ def friction_free_hopf(
     **Arguments:**
 
     - `params`: a [`jaxwheel.WheelsetParams`][] (its damper forces are ignored).
-    - `where`: lens of the located parameter (default: the speed).
+    - `where`: lens (or field name) of the located parameter (default: the speed).
     - `**kwargs`: `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw` of
         [`jaxwheel.smooth_hopf`][].
 
@@ -689,7 +693,7 @@ def _hopf_sweep(params, values, mask, search, num_search, solver, max_steps):
 def hopf_sweep(
     params: WheelsetParams,
     values: ArrayLike,
-    where: Callable[[WheelsetParams], Array] = _conicity,
+    where: Where = _conicity,
     *,
     search: tuple[float, float] | None = (1.0, 1000.0),
     num_search: int = _NUM_SEARCH,
@@ -711,7 +715,7 @@ def hopf_sweep(
 
     - `params`: a scalar [`jaxwheel.WheelsetParams`][] (the other values).
     - `values`: 1-D array of values of the swept parameter.
-    - `where`: lens of the swept parameter (default: the conicity).
+    - `where`: lens (or field name) of the swept parameter (default: the conicity).
     - `search`: the speed interval searched for $B = 0$ [m/s].
     - `num_search`, `solver`, `max_steps`: as [`jaxwheel.boundary_hopf`][].
 

@@ -46,7 +46,6 @@ method, the continuation and the location of special points run in Python around
 so they are not `jit`-able themselves.
 """
 
-import enum
 import math
 from collections.abc import Callable
 
@@ -58,7 +57,16 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
 from ._coefficients import Coefficients
+from ._continuation import (
+    _as_float,
+    AbstractBranch,
+    AbstractContinuationAlgorithm,
+    bifurcation_name as bifurcation_name,
+    ContinuationStop,
+    SpecialPoint,
+)
 from ._integrate import _Options, EventDrivenSolver, run_lanes
+from ._lens import as_lens, Where
 from ._params import check_params, WheelsetParams
 from ._poincare import section_state
 from ._repr import pretty_repr
@@ -760,55 +768,14 @@ def _failed_orbit(params, z, k, steps) -> PeriodicOrbit:
 # ---------------------------------------------------------------------------------
 
 
-class CycleBifurcation(enum.IntEnum):
-    """Kind of a special point on a branch of cycles."""
-
-    NONE = 0
-    FOLD = 1
-    PERIOD_DOUBLING = 2
-    NEIMARK_SACKER = 3
-    SYMMETRY_BREAKING = 4
-    CROSSING_SLIDING = 5
-
-
-_NAMES = {
-    CycleBifurcation.FOLD: "fold",
-    CycleBifurcation.PERIOD_DOUBLING: "period_doubling",
-    CycleBifurcation.NEIMARK_SACKER: "neimark_sacker",
-    CycleBifurcation.SYMMETRY_BREAKING: "symmetry_breaking",
-    CycleBifurcation.CROSSING_SLIDING: "crossing_sliding",
-}
-
-
-def bifurcation_name(kind: int) -> str:
-    """`"fold"`, `"period_doubling"`, `"neimark_sacker"`, `"symmetry_breaking"` or
-    `"crossing_sliding"` for a [`jaxwheel.CycleBifurcation`][]."""
-    return _NAMES[CycleBifurcation(int(kind))]
-
-
-class CycleStop(eqx.Enumeration):
-    """Why a continuation of cycles stopped."""
-
-    max_points = "The branch reached `max_points` points."
-    parameter_bound = "The parameter reached a bound of the run."
-    step_size_too_small = (
-        "The corrector failed with a step below `ds_min` (the cycle may vanish, e.g. "
-        "into the stuck state or a grazing, or the branch is singular)."
-    )
-    stop_point = "A special point listed in `stop_at` was located."
-    period_limit = (
-        "The period exceeded `period_limit` times the first one: the branch approaches "
-        "a homoclinic orbit (for the wheelset: to the stuck set)."
-    )
-    branch_point = (
-        "The branch reached the one it bifurcated from: a doubled branch a cycle that "
-        "repeats after half its returns, an asymmetric branch a symmetric cycle (the "
-        "period-doubling or symmetry-breaking point, see `switch_branch`)."
-    )
+# The names the cycle continuation's kinds and stop reasons had before they became
+# the equilibria's (one enumeration each); `_critical` still imports them.
+CycleBifurcation = SpecialPoint
+CycleStop = ContinuationStop
 
 
 @pretty_repr
-class CycleContinuation(eqx.Module):
+class CycleContinuation(AbstractContinuationAlgorithm):
     r"""Pseudo-arclength continuation of the fixed point $F(z, \mu) = P^k(z;\mu) - z$.
 
     With $u = (z/s, \mu)$ ($s$ the componentwise scale of the first point) and the
@@ -843,9 +810,11 @@ class CycleContinuation(eqx.Module):
 
     **Arguments:**
 
-    - `ds`, `ds_min`, `ds_max`: initial, smallest and largest step.
-    - `theta`: weight of the state in the arclength norm, in (0, 1).
-    - `grow`, `shrink`, `fast_steps`, `max_corrector_steps`, `max_turn`: step control.
+    - `ds`, `ds_min`, `ds_max`, `theta`, `grow`, `shrink`, `fast_steps`: the step
+        control, shared with [`jaxwheel.PseudoArclength`][] (see
+        [`jaxwheel.AbstractContinuationAlgorithm`][]).
+    - `max_corrector_steps`, `max_turn`: the corrector's iteration limit and the
+        largest accepted turn of the tangent [rad].
     - `max_trivial_error`: a corrected point whose `trivial_error` (see
         [`jaxwheel.PeriodicOrbit`][]) exceeds this is rejected: it is not a periodic
         orbit (e.g. the corrector converged onto the stuck boundary equilibrium).
@@ -857,13 +826,13 @@ class CycleContinuation(eqx.Module):
         ([`jaxwheel.Shooting`][]).
     """
 
-    ds: float = 0.05
-    ds_min: float = 1e-5
-    ds_max: float = 0.5
-    theta: float = 0.5
-    grow: float = 1.5
-    shrink: float = 0.5
-    fast_steps: int = 3
+    ds: Array = eqx.field(default=0.05, converter=_as_float)
+    ds_min: Array = eqx.field(default=1e-5, converter=_as_float)
+    ds_max: Array = eqx.field(default=0.5, converter=_as_float)
+    theta: Array = eqx.field(default=0.5, converter=_as_float)
+    grow: Array = eqx.field(default=1.5, converter=_as_float)
+    shrink: Array = eqx.field(default=0.5, converter=_as_float)
+    fast_steps: int = eqx.field(default=3, static=True)
     max_corrector_steps: int = 8
     max_turn: float = 0.6
     max_trivial_error: float = 1e-2
@@ -872,20 +841,12 @@ class CycleContinuation(eqx.Module):
     max_locate_steps: int = 40
     shooting: Shooting = Shooting()
 
-    def __check_init__(self):
-        if not (0 < self.ds_min <= self.ds <= self.ds_max):
-            raise ValueError("CycleContinuation needs 0 < ds_min <= ds <= ds_max.")
-        if not (0 < self.theta < 1):
-            raise ValueError("CycleContinuation.theta must lie in (0, 1).")
-        if not (self.grow >= 1 and 0 < self.shrink < 1):
-            raise ValueError("CycleContinuation needs grow >= 1 and 0 < shrink < 1.")
 
-
-@pretty_repr(codes={"kind": CycleBifurcation})
+@pretty_repr(codes={"kind": SpecialPoint})
 class CycleSpecialPoint(eqx.Module):
     r"""A located special point of a branch of cycles.
 
-    **Fields:** `kind` (a [`jaxwheel.CycleBifurcation`][] value), `parameter`
+    **Fields:** `kind` (a [`jaxwheel.SpecialPoint`][] value), `parameter`
     ($\mu$ there), `orbit` (the [`jaxwheel.PeriodicOrbit`][] there, with its
     multipliers and stick segments), `rotation_number` ($\arg\mu/2\pi$ of the
     critical pair at a Neimark-Sacker point, NaN otherwise), `index` (it lies between
@@ -906,25 +867,32 @@ class CycleSpecialPoint(eqx.Module):
 
 
 @pretty_repr
-class CycleBranch(eqx.Module):
-    r"""A branch of cycles: one entry per accepted point, in order.
+class CycleBranch(AbstractBranch):
+    r"""A branch of cycles: one entry per accepted point, in order (see
+    [`jaxwheel.AbstractBranch`][] for the names it shares with a branch of
+    equilibria).
 
     **Fields:**
 
     - `parameter`: $\mu$ at each point; `points`: the section points, `(n, k, 3)`;
-        `period`: $T$.
+        `states`: the same as states, `(n, k, 4)` ($\dot y = 0$); `period`: $T$.
     - `map_multipliers`: `(n, 3)`, by decreasing modulus; `half_map_multipliers`: of
         the half map of symmetric cycles (NaN for asymmetric ones).
     - `stable`: all map multipliers inside the unit circle.
     - `symmetric`, `num_stick`, `stick_time`, `trivial_error`: as in
         [`jaxwheel.PeriodicOrbit`][].
     - `tangent`: the unit tangent $(\dot z/s, \dot\mu)$, `(n, 4)`.
-    - `special`: the located special points ([`jaxwheel.CycleSpecialPoint`][]).
-    - `stop`: a [`jaxwheel.CycleStop`][], why the run ended.
+    - `special`: the located special points ([`jaxwheel.CycleSpecialPoint`][]),
+        with their orbits; `special_kind`, `special_parameter`, `special_index`,
+        `num_special` (properties) give the same as arrays, as on a
+        [`jaxwheel.Branch`][].
+    - `stop`: a [`jaxwheel.ContinuationStop`][], why the run ended.
+    - `num_points` (a property): the number of points.
     """
 
     parameter: Float[Array, " n"]
     points: Float[Array, "n k 3"]
+    states: Float[Array, "n k 4"]
     period: Float[Array, " n"]
     map_multipliers: Complex[Array, "n 3"]
     half_map_multipliers: Complex[Array, "n 3"]
@@ -935,11 +903,27 @@ class CycleBranch(eqx.Module):
     trivial_error: Float[Array, " n"]
     tangent: Float[Array, "n 4"]
     special: tuple
-    stop: CycleStop
+    stop: ContinuationStop
 
     @property
     def num_points(self) -> int:
         return self.parameter.shape[0]
+
+    @property
+    def special_kind(self) -> Int[Array, " special"]:
+        return jnp.asarray([int(s.kind) for s in self.special], dtype=int)
+
+    @property
+    def special_parameter(self) -> Float[Array, " special"]:
+        return jnp.asarray([float(s.parameter) for s in self.special], dtype=float)
+
+    @property
+    def special_index(self) -> Int[Array, " special"]:
+        return jnp.asarray([s.index for s in self.special], dtype=int)
+
+    @property
+    def num_special(self) -> int:
+        return len(self.special)
 
 
 class _Point:
@@ -956,10 +940,10 @@ class _Point:
         self.orbit = None
         mult = ana.multipliers
         self.tests = {
-            CycleBifurcation.FOLD: tangent[3],
-            CycleBifurcation.PERIOD_DOUBLING: float(np.real(np.prod(mult + 1))),
-            CycleBifurcation.NEIMARK_SACKER: _ns_test(mult),
-            CycleBifurcation.SYMMETRY_BREAKING: (
+            SpecialPoint.FOLD: tangent[3],
+            SpecialPoint.PERIOD_DOUBLING: float(np.real(np.prod(mult + 1))),
+            SpecialPoint.NEIMARK_SACKER: _ns_test(mult),
+            SpecialPoint.SYMMETRY_BREAKING: (
                 float(np.real(np.prod(ana.half_multipliers + 1)))
                 if ana.symmetric
                 else np.nan
@@ -992,7 +976,7 @@ class _Continuer:
     def _weights(self, z):
         z = np.abs(np.asarray(z))
         scale = np.maximum(z, 1e-3 * np.max(z) + 1e-12)
-        th = self.alg.theta
+        th = float(self.alg.theta)
         return np.concatenate([th / 3 / scale**2, [1 - th]])
 
     def params_at(self, mu):
@@ -1101,12 +1085,12 @@ def _rotation_number(mult) -> float:
 
 def _validate(kind, orbit: PeriodicOrbit, tol=1e-3) -> bool:
     mult = np.asarray(orbit.map_multipliers)
-    if kind == CycleBifurcation.PERIOD_DOUBLING:
+    if kind == SpecialPoint.PERIOD_DOUBLING:
         return bool(np.min(np.abs(mult + 1)) < tol)
-    if kind == CycleBifurcation.NEIMARK_SACKER:
+    if kind == SpecialPoint.NEIMARK_SACKER:
         complex_ = np.abs(mult.imag) > tol
         return bool(np.any(complex_ & (np.abs(np.abs(mult) - 1) < tol)))
-    if kind == CycleBifurcation.SYMMETRY_BREAKING:
+    if kind == SpecialPoint.SYMMETRY_BREAKING:
         nu = np.asarray(orbit.half_map_multipliers)
         return bool(orbit.symmetric) and bool(np.nanmin(np.abs(nu + 1)) < tol)
     return True
@@ -1116,10 +1100,10 @@ def _flagged(a: _Point, b: _Point):
     """(kind, test function on a _Point) for every test that changed sign a -> b."""
     out = []
     for kind in (
-        CycleBifurcation.FOLD,
-        CycleBifurcation.PERIOD_DOUBLING,
-        CycleBifurcation.NEIMARK_SACKER,
-        CycleBifurcation.SYMMETRY_BREAKING,
+        SpecialPoint.FOLD,
+        SpecialPoint.PERIOD_DOUBLING,
+        SpecialPoint.NEIMARK_SACKER,
+        SpecialPoint.SYMMETRY_BREAKING,
     ):
         ga, gb = a.tests[kind], b.tests[kind]
         if np.isfinite(ga) and np.isfinite(gb) and ga * gb < 0:
@@ -1131,7 +1115,7 @@ def _flagged(a: _Point, b: _Point):
             j = int(changed[0])
             out.append(
                 (
-                    CycleBifurcation.CROSSING_SLIDING,
+                    SpecialPoint.CROSSING_SLIDING,
                     lambda p, j=j, n=len(fa): (
                         p.arrival_force[j] if len(p.arrival_force) == n else np.nan
                     ),
@@ -1140,7 +1124,7 @@ def _flagged(a: _Point, b: _Point):
     elif np.min(fa, initial=np.inf) * np.min(fb, initial=np.inf) < 0:
         out.append(
             (
-                CycleBifurcation.CROSSING_SLIDING,
+                SpecialPoint.CROSSING_SLIDING,
                 lambda p: np.min(p.arrival_force, initial=np.nan),
             )
         )
@@ -1163,7 +1147,7 @@ def _on_parent_branch(orbit: PeriodicOrbit, sh: Shooting) -> bool:
 def continue_cycles(
     orbit: PeriodicOrbit,
     *,
-    where: Callable = _speed,
+    where: Where = _speed,
     algorithm: CycleContinuation = CycleContinuation(),
     parameter_bounds: tuple[float, float] = (-np.inf, np.inf),
     direction: int = 1,
@@ -1179,14 +1163,15 @@ def continue_cycles(
 
     - `orbit`: a converged [`jaxwheel.PeriodicOrbit`][], the first point.
     - `where`: lens selecting the scalar leaf of the parameters to continue in
-        (`lambda p: p.speed` by default; any leaf, e.g. `lambda p: p.conicity`).
+        (`lambda p: p.speed` by default; any leaf, e.g. `lambda p: p.conicity`), or
+        its field name (`"conicity"`).
     - `algorithm`: the method and its knobs.
     - `parameter_bounds`: `(lower, upper)`: the run stops at the first point past a
         bound, corrected onto the bound.
     - `direction`: `+1` or `-1`, the initial sense of $\mu$.
     - `max_points`: the most points of the branch.
     - `stop_at`: kinds of special point after whose location the run stops (e.g.
-        `(CycleBifurcation.FOLD,)` for the critical speed).
+        `(SpecialPoint.FOLD,)` for the critical speed).
 
     **Returns:** a [`jaxwheel.CycleBranch`][].
 
@@ -1202,6 +1187,12 @@ def continue_cycles(
         raise ValueError("direction must be +1 or -1.")
     if max_points < 1:
         raise ValueError("max_points must be positive.")
+    if not isinstance(algorithm, CycleContinuation):
+        raise TypeError(
+            "continue_cycles takes a CycleContinuation, got "
+            f"{type(algorithm).__name__}."
+        )
+    where = as_lens(where, orbit.params)
     alg = algorithm
     c = _Continuer(orbit, where, alg)
     lower, upper = (float(b) for b in parameter_bounds)
@@ -1214,8 +1205,10 @@ def continue_cycles(
     first = c.point(u0, ev0, float(direction) * e_mu, e_mu, warn=True)
     points = [first]
     special: list[CycleSpecialPoint] = []
-    ds = alg.ds
-    stop = CycleStop.max_points
+    # the step control on the host, as Python floats
+    ds, ds_min, ds_max = float(alg.ds), float(alg.ds_min), float(alg.ds_max)
+    grow, shrink = float(alg.grow), float(alg.shrink)
+    stop = ContinuationStop.max_points
     to_bound = None
     while len(points) < max_points:
         a = points[-1]
@@ -1238,20 +1231,20 @@ def continue_cycles(
             )
         if not ok:
             if to_bound is not None:
-                stop = CycleStop.parameter_bound
+                stop = ContinuationStop.parameter_bound
                 break
-            ds *= alg.shrink
-            if ds < alg.ds_min:
-                stop = CycleStop.step_size_too_small
+            ds *= shrink
+            if ds < ds_min:
+                stop = ContinuationStop.step_size_too_small
                 break
             continue
         if float(b.orbit.period) > alg.period_limit * float(first.orbit.period):
-            stop = CycleStop.period_limit
+            stop = ContinuationStop.period_limit
             break
         if _on_parent_branch(b.orbit, c.sh) and not _on_parent_branch(
             first.orbit, c.sh
         ):
-            stop = CycleStop.branch_point
+            stop = ContinuationStop.branch_point
             break
         if to_bound is None and not (lower <= u[3] <= upper):
             bound = upper if u[3] > upper else lower
@@ -1262,7 +1255,7 @@ def continue_cycles(
         sigma = float(ds if to_bound is None else np.sum(a.w * a.tangent * (u - a.u)))
         found = _locate_all(c, a, b, sigma, len(points) - 1)
         if len(a.ana.durations) != len(b.ana.durations) and not any(
-            s.kind == CycleBifurcation.CROSSING_SLIDING for s in found
+            s.kind == SpecialPoint.CROSSING_SLIDING for s in found
         ):
             warn_user(
                 f"The number of stick segments changed from {len(a.ana.durations)} to "
@@ -1273,13 +1266,13 @@ def continue_cycles(
         special.extend(found)
         points.append(b)
         if to_bound is not None:
-            stop = CycleStop.parameter_bound
+            stop = ContinuationStop.parameter_bound
             break
         if any(s.kind in stop_at for s in found):
-            stop = CycleStop.stop_point
+            stop = ContinuationStop.stop_point
             break
         if steps <= alg.fast_steps:
-            ds = min(ds * alg.grow, alg.ds_max)
+            ds = min(ds * grow, ds_max)
     return _branch(points, special, stop)
 
 
@@ -1322,7 +1315,7 @@ def _locate_all(c: _Continuer, a: _Point, b: _Point, sigma, index):
             )
         rot = (
             _rotation_number(p.orbit.map_multipliers)
-            if kind == CycleBifurcation.NEIMARK_SACKER
+            if kind == SpecialPoint.NEIMARK_SACKER
             else np.nan
         )
         found.append(
@@ -1345,6 +1338,7 @@ def _branch(points: list[_Point], special, stop) -> CycleBranch:
     return CycleBranch(
         parameter=stack(lambda p: p.u[3]),
         points=stack(lambda p: np.asarray(p.orbit.points)),
+        states=stack(lambda p: np.asarray(p.orbit.states)),
         period=stack(lambda p: float(p.orbit.period)),
         map_multipliers=stack(lambda p: np.asarray(p.orbit.map_multipliers)),
         half_map_multipliers=stack(lambda p: np.asarray(p.orbit.half_map_multipliers)),
@@ -1377,7 +1371,7 @@ def _critical_vector(matrix, value):
 def switch_branch(
     point: CycleSpecialPoint,
     *,
-    where: Callable = _speed,
+    where: Where = _speed,
     amplitude: float = 1e-3,
     algorithm: CycleContinuation = CycleContinuation(),
 ) -> PeriodicOrbit:
@@ -1429,7 +1423,8 @@ def switch_branch(
 
     - `point`: a [`jaxwheel.CycleSpecialPoint`][] of kind `PERIOD_DOUBLING` or
         `SYMMETRY_BREAKING`, from [`jaxwheel.continue_cycles`][].
-    - `where`: the lens of the continuation parameter that located it.
+    - `where`: the lens (or field name) of the continuation parameter that located
+        it.
     - `amplitude`: $\varepsilon/|z^*|$, the size of the predictor step relative to
         the cycle (Euclidean norm of the section coordinates); negative for the other
         half of the new branch. Small enough for the pitchfork's leading terms to
@@ -1451,16 +1446,16 @@ def switch_branch(
     **Example:**
 
     ```python
-    branch = jw.continue_cycles(orbit, stop_at=(jw.CycleBifurcation.PERIOD_DOUBLING,))
+    branch = jw.continue_cycles(orbit, stop_at=(jw.SpecialPoint.PERIOD_DOUBLING,))
     (pd,) = branch.special
     doubled = jw.switch_branch(pd)  # doubled.k == 2 * orbit.k
     jw.continue_cycles(doubled, parameter_bounds=(pd.parameter, pd.parameter + 0.5))
     ```
     """
-    kind = CycleBifurcation(int(point.kind))
+    kind = SpecialPoint(int(point.kind))
     if kind not in (
-        CycleBifurcation.PERIOD_DOUBLING,
-        CycleBifurcation.SYMMETRY_BREAKING,
+        SpecialPoint.PERIOD_DOUBLING,
+        SpecialPoint.SYMMETRY_BREAKING,
     ):
         raise ValueError(
             "switch_branch starts from a period_doubling or symmetry_breaking point, "
@@ -1469,6 +1464,7 @@ def switch_branch(
     if not np.isfinite(amplitude) or amplitude == 0:
         raise ValueError(f"amplitude must be finite and nonzero, got {amplitude}.")
     orbit = point.orbit
+    where = as_lens(where, orbit.params)
     c = _Continuer(orbit, where, algorithm)
     sh = c.sh
     mu0 = float(where(orbit.params))
@@ -1477,7 +1473,7 @@ def switch_branch(
     if not ev.ok:
         raise RuntimeError("The cycle at the special point does not return.")
     eye = np.eye(3)
-    if kind == CycleBifurcation.PERIOD_DOUBLING:
+    if kind == SpecialPoint.PERIOD_DOUBLING:
         matrix, d_mu = ev.jacobian, ev.d_mu
         k_new = 2 * c.k
     else:
@@ -1512,7 +1508,7 @@ def switch_branch(
     params = c.params_at(u[3])
     new = _orbit(ev_new, params, c.dparams, sh, steps, True)
     pts = np.asarray(new.points)
-    if kind == CycleBifurcation.PERIOD_DOUBLING:
+    if kind == SpecialPoint.PERIOD_DOUBLING:
         gap = float(np.linalg.norm(pts[orbit.k] - pts[0]) / np.linalg.norm(pts[0]))
         repeated = gap <= _symmetric_tolerance(sh)
         what = f"a period-{orbit.k} cycle (|z_k - z_0|/|z_0| = {gap:.2e})"

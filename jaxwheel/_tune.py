@@ -17,6 +17,7 @@ evaluated parameter set.
 """
 
 import math
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -27,8 +28,9 @@ import optimistix as optx
 from tqdm.auto import tqdm
 
 from ._custom_types import Array, Bool, Float, Int
+from ._lens import lens_fields, Where
 from ._objectives import AbstractObjective
-from ._params import check_params, field_names, WheelsetParams
+from ._params import check_params, WheelsetParams
 from ._repr import pretty_repr
 
 
@@ -202,7 +204,7 @@ def _scale_batch(problem, u):
 def tune(
     objective: AbstractObjective,
     params: WheelsetParams,
-    free: tuple[str, ...] | list[str],
+    where: Where | Sequence[Where],
     *,
     bounds: dict[str, tuple[float, float]] | None = None,
     maximize: bool = False,
@@ -212,16 +214,21 @@ def tune(
     max_steps: int = 50,
     progress: bool = True,
 ) -> TuneResult:
-    r"""Minimise (or maximise) `objective` over the parameters `free` within
-    `bounds` (module docstring).
+    r"""Minimise (or maximise) `objective` over the parameters `where` selects,
+    within `bounds` (module docstring).
 
     **Arguments:**
 
     - `objective`: an [`jaxwheel.AbstractObjective`][] (built-in or your own).
-    - `params`: the starting parameter set; fields not in `free` stay fixed.
-    - `free`: the names of the tuned `WheelsetParams` fields.
-    - `bounds`: `{name: (low, high)}`, `high` may be `inf`; default `(0, inf)` (every
-        physical parameter is positive). Starts must lie strictly inside.
+    - `params`: the starting parameter set; the fields not selected stay fixed.
+    - `where`: the tuned `WheelsetParams` fields: a lens (`lambda p:
+        (p.static_friction, p.kinetic_friction)`, as for `equinox.tree_at`), a field
+        name (`"static_friction"`), or a sequence of names and lenses
+        (`["static_friction", "kinetic_friction"]`); the result's `free` holds their
+        names, in this order.
+    - `bounds`: `{name: (low, high)}` by field name, `high` may be `inf`; default
+        `(0, inf)` (every physical parameter is positive). Starts must lie strictly
+        inside.
     - `maximize`: maximise instead of minimise.
     - `starts`: extra starting points, shape `(starts, len(free))`, run with the one
         from `params` as a batch (`jax.vmap` for `jit`-able objectives).
@@ -240,15 +247,13 @@ def tune(
     res.optimum, res.value  # ~2000 N at the upper bound, V_H raised
     ```
     """
-    free = tuple(free)
-    names = field_names()
+    if not isinstance(where, str) and not callable(where) and not len(where):
+        raise ValueError("where must name at least one parameter.")
+    free = lens_fields(params, where)
     if not free:
-        raise ValueError("free must name at least one parameter.")
-    for n in free:
-        if n not in names:
-            raise ValueError(f"free: unknown parameter {n!r}; choose from {names}.")
+        raise ValueError("where must name at least one parameter.")
     if len(set(free)) != len(free):
-        raise ValueError(f"free lists a parameter twice: {free}.")
+        raise ValueError(f"where names a parameter twice: {free}.")
     bounds = dict(bounds or {})
     for n in bounds:
         if n not in free:

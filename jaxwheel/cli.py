@@ -536,7 +536,7 @@ def _cmd_diagram(args):
     diag = diagram(
         params,
         values,
-        parameter=args.parameter,
+        where=args.parameter,
         x0=x0[None],
         directions=directions,
         transient=args.transient,

@@ -31,7 +31,7 @@ import pytest
 from jaxtyping import Array
 
 import jaxwheel as jw
-from jaxwheel import CycleBifurcation
+from jaxwheel import SpecialPoint
 
 
 TWO_PI = 2 * np.pi
@@ -101,12 +101,12 @@ def _switched(twist, kind):
 
 @pytest.fixture(scope="module")
 def doubling():
-    return _switched(1.0, CycleBifurcation.PERIOD_DOUBLING)
+    return _switched(1.0, SpecialPoint.PERIOD_DOUBLING)
 
 
 @pytest.fixture(scope="module")
 def breaking():
-    return _switched(0.0, CycleBifurcation.SYMMETRY_BREAKING)
+    return _switched(0.0, SpecialPoint.SYMMETRY_BREAKING)
 
 
 def _check_doubled(mu, points, period, mult):
@@ -154,7 +154,7 @@ def test_switch_onto_doubled_branch(doubling):
     )
     assert float(doubled.trivial_error) < 1e-6
     # and the continued branch, up to mu = 0.02
-    assert up.stop == jw.CycleStop.parameter_bound and up.num_points >= 3
+    assert up.stop == jw.ContinuationStop.parameter_bound and up.num_points >= 3
     assert abs(float(up.parameter[-1]) - 0.02) < 1e-12
     _check_doubled(
         np.asarray(up.parameter),
@@ -172,7 +172,7 @@ def test_doubled_branch_continues_through_the_branch_point(doubling):
     # exchanged
     _, _, doubled, _ = doubling
     down = jw.continue_cycles(doubled, where=_mu, direction=-1, max_points=12)
-    folds = [s for s in down.special if s.kind == CycleBifurcation.FOLD]
+    folds = [s for s in down.special if s.kind == SpecialPoint.FOLD]
     assert len(folds) == 1 and abs(float(folds[0].parameter)) < 1e-6
     a0 = float(down.points[0, 0, 1])
     after = np.asarray(down.points[folds[0].index + 1 :, 0, 1])
@@ -188,7 +188,7 @@ def test_switch_errors(doubling):
     with pytest.raises(RuntimeError, match="larger amplitude"):
         jw.switch_branch(pd, where=_mu, amplitude=1e-8)
     fold = jw.CycleSpecialPoint(
-        kind=int(CycleBifurcation.FOLD),
+        kind=int(SpecialPoint.FOLD),
         parameter=pd.parameter,
         orbit=pd.orbit,
         rotation_number=jnp.asarray(np.nan),
@@ -211,7 +211,7 @@ def test_symmetry_breaking_located(breaking):
     nu = np.asarray(sb.orbit.half_map_multipliers)
     assert abs(nu[0] + 1) < 1e-6 and abs(sb.orbit.map_multipliers[0] - 1) < 1e-6
     # the P-multiplier 1 without a turn of the branch: no fold, no period doubling
-    assert [s.kind for s in branch.special] == [CycleBifurcation.SYMMETRY_BREAKING]
+    assert [s.kind for s in branch.special] == [SpecialPoint.SYMMETRY_BREAKING]
 
 
 def _check_asymmetric(mu, points, period, mult, sign):
@@ -239,7 +239,7 @@ def test_switch_onto_asymmetric_branch(breaking):
         np.asarray(asym.map_multipliers)[None],
         1.0,
     )
-    assert up.stop == jw.CycleStop.parameter_bound and up.num_points >= 3
+    assert up.stop == jw.ContinuationStop.parameter_bound and up.num_points >= 3
     assert not np.any(up.symmetric) and np.all(up.stable) and not up.special
     _check_asymmetric(
         np.asarray(up.parameter),
@@ -259,7 +259,7 @@ def test_switch_onto_asymmetric_branch(breaking):
     )
     # continued back through the branch point onto the mirror image
     down = jw.continue_cycles(asym, where=_mu, direction=-1, max_points=12)
-    (fold,) = [s for s in down.special if s.kind == CycleBifurcation.FOLD]
+    (fold,) = [s for s in down.special if s.kind == SpecialPoint.FOLD]
     assert abs(float(fold.parameter)) < 1e-6
     after = np.asarray(down.points[fold.index + 1 :, 0, 1])
     assert len(after) >= 3 and np.all(after < 0)

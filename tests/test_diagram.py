@@ -265,7 +265,9 @@ def test_sharded_sweep_equals_unsharded(small_diagram, tmp_path):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(parameter="velocity"), "parameter"),
+        (dict(where="velocity"), "where: 'velocity' is not a field"),
+        (dict(where=lambda p: (p.speed, p.mass)), "one field"),
+        (dict(where=lambda p: 2 * p.speed), "select leaves"),
         (dict(directions=("sideways",)), "directions"),
         (dict(samples=0), "samples"),
         (dict(transient=-1.0), "transient"),

@@ -22,9 +22,7 @@ FUNCTIONS = {n: o for n, o in PUBLIC.items() if callable(o) and not inspect.iscl
 # Public functions whose docstring still lacks an Arguments or a Returns section, in
 # modules owned elsewhere. Remove a name once its docstring is fixed (the test fails
 # on a listed name that no longer needs to be here, so the list only shrinks).
-KNOWN_MISSING = {
-    "jaxwheel.bifurcation_name": {"Arguments", "Returns"},
-}
+KNOWN_MISSING: dict[str, set[str]] = {}
 
 _ARGUMENTS = re.compile(r"^\s*(\*\*Arguments:?\*\*|Arguments:?\s*$)", re.MULTILINE)
 _RETURNS = re.compile(r"^\s*(\*\*Returns:?\*\*|Returns:?\s*$)", re.MULTILINE)

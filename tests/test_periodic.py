@@ -21,11 +21,11 @@ from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 
 import jaxwheel as jw
 from jaxwheel._cli_periodic import register
+from jaxwheel._continuation import SpecialPoint
 from jaxwheel._critical import critical_speed
 from jaxwheel._periodic import (
     _prepare,
     continue_cycles,
-    CycleBifurcation,
     periodic_orbit,
     Shooting,
 )
@@ -117,9 +117,9 @@ def test_stuart_landau_and_bautin_fold_closed_forms():
     # mu = -1/4, rho = 1/2, where the radial multiplier is 1.
     orbit = periodic_orbit(bautin(0.0, 1.0, -1.0), [0.9, 0.0, 0.0])
     branch = continue_cycles(
-        orbit, where=lambda s: s.mu, direction=-1, stop_at=(CycleBifurcation.FOLD,)
+        orbit, where=lambda s: s.mu, direction=-1, stop_at=(SpecialPoint.FOLD,)
     )
-    (fold,) = [s for s in branch.special if s.kind == CycleBifurcation.FOLD]
+    (fold,) = [s for s in branch.special if s.kind == SpecialPoint.FOLD]
     assert abs(float(fold.parameter) + 0.25) < 1e-6
     assert abs(float(fold.orbit.points[0, 0]) - np.sqrt(0.5)) < 1e-6
     assert abs(float(np.max(np.abs(fold.orbit.map_multipliers))) - 1) < 1e-6
@@ -252,16 +252,16 @@ def test_fold_and_crossing_sliding_against_brute_force(orbit4448, critical):
         orbit4448,
         direction=1,
         parameter_bounds=(44.48, 44.6),
-        stop_at=(CycleBifurcation.CROSSING_SLIDING,),
+        stop_at=(SpecialPoint.CROSSING_SLIDING,),
     )
     down = continue_cycles(
         orbit4448,
         direction=-1,
         parameter_bounds=(44.0, 44.48),
-        stop_at=(CycleBifurcation.FOLD,),
+        stop_at=(SpecialPoint.FOLD,),
     )
-    assert [s.kind for s in up.special] == [CycleBifurcation.CROSSING_SLIDING]
-    assert [s.kind for s in down.special] == [CycleBifurcation.FOLD]
+    assert [s.kind for s in up.special] == [SpecialPoint.CROSSING_SLIDING]
+    assert [s.kind for s in down.special] == [SpecialPoint.FOLD]
     cs, fold = up.special[0], down.special[0]
     v_cs, v_fold = float(cs.parameter), float(fold.parameter)
     assert 44.50 < v_cs < 44.53 and 44.43 < v_fold < 44.46
@@ -287,7 +287,7 @@ def test_neimark_sacker_against_brute_force(orbit55):
         orbit55,
         direction=1,
         parameter_bounds=(55.0, 57.0),
-        stop_at=(CycleBifurcation.NEIMARK_SACKER,),
+        stop_at=(SpecialPoint.NEIMARK_SACKER,),
     )
     (ns,) = branch.special
     v_ns = float(ns.parameter)

@@ -99,7 +99,7 @@ def _branch():
     y = 0.02 + 0.01 * s
     special = [
         types.SimpleNamespace(
-            kind=5,
+            kind=int(jw.SpecialPoint.CROSSING_SLIDING),
             index=6,
             parameter=44.0 + 0.6**2,
             orbit=types.SimpleNamespace(
@@ -108,7 +108,7 @@ def _branch():
             trustworthy=True,
         ),
         types.SimpleNamespace(
-            kind=1,
+            kind=int(jw.SpecialPoint.FOLD),
             index=3,
             parameter=44.01,
             orbit=types.SimpleNamespace(points=np.array([[0.019, 0, 0]]), stable=False),

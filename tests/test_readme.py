@@ -213,9 +213,9 @@ down = jw.continue_cycles(
     asym2,
     direction=-1,
     parameter_bounds=(56.5, 60.0),
-    stop_at=(jw.CycleBifurcation.FOLD,),
+    stop_at=(jw.SpecialPoint.FOLD,),
 )
-asym_fold = [s.parameter for s in down.special if s.kind == jw.CycleBifurcation.FOLD][0]
+asym_fold = [s.parameter for s in down.special if s.kind == jw.SpecialPoint.FOLD][0]
 """,
     TUNING: """
 elasticity = dict(zip(s.fields, map(float, s.elasticity)))

@@ -273,7 +273,7 @@ def test_tune_raises_hopf_speed_within_bounds():
 
 def test_tune_rejects_bad_input():
     p = jw.WheelsetParams()
-    with pytest.raises(ValueError, match="unknown parameter 'stiffness'"):
+    with pytest.raises(ValueError, match="'stiffness' is not a field"):
         jw.tune(jw.HopfSpeed(), p, ["stiffness"])
     with pytest.raises(ValueError, match="strictly inside"):
         jw.tune(
@@ -359,7 +359,7 @@ def test_cli_sensitivity_and_tune_json(capsys, tmp_path):
         "tune",
         "--objective",
         "hopf",
-        "--free",
+        "--parameter",
         "static_friction",
         "--bounds",
         "static_friction=1000:2000",

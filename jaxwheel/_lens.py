@@ -1,0 +1,150 @@
+r"""Naming the parameter of a study: a lens `where`, or a field name as shorthand.
+
+Every public function that continues, locates, sweeps or tunes a parameter takes it as
+`where=`: a callable selecting the leaf (`lambda p: p.conicity`, as for
+`equinox.tree_at`), or its field name (`"conicity"`, the same lens written short).
+"""
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeAlias
+
+import jax.tree_util as jtu
+from jaxtyping import PyTree
+
+
+Where: TypeAlias = Callable[[PyTree], Any] | str
+"""A lens selecting a leaf of the parameters, `lambda p: p.conicity`, or the leaf's
+field name, `"conicity"` (the same lens)."""
+
+
+class _FieldLens:
+    # A named lens: `_FieldLens("conicity")(p)` is `p.conicity` (or `p["conicity"]`
+    # for a mapping). Equal by name, so two spellings of one parameter hash alike.
+    __slots__ = ("name",)
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __call__(self, params):
+        if isinstance(params, Mapping):
+            return params[self.name]
+        return getattr(params, self.name)
+
+    def __eq__(self, other):
+        return isinstance(other, _FieldLens) and other.name == self.name
+
+    def __hash__(self):
+        return hash((_FieldLens, self.name))
+
+    def __repr__(self):
+        return f"lambda p: p.{self.name}"
+
+
+def _field_names(params) -> tuple[str, ...] | None:
+    if isinstance(params, Mapping):
+        return tuple(str(k) for k in params)
+    if dataclasses.is_dataclass(params):
+        return tuple(f.name for f in dataclasses.fields(params))
+    return None
+
+
+def as_lens(where: Where, params: PyTree = None) -> Callable[[PyTree], Any]:
+    """The lens that `where` names: `where` itself if callable, else the field it
+    names.
+
+    **Arguments:**
+
+    - `where`: a callable lens, e.g. `lambda p: p.conicity`, or a field name
+      `"conicity"` (an attribute of a Module or dataclass, a key of a dict).
+    - `params`: the parameters the lens will be applied to; with them a field name is
+      checked, so a mistyped one fails here, naming it.
+
+    **Returns:** a callable `lens(params)`.
+
+    **Example:**
+
+    ```python
+    lens = jw.as_lens("conicity", jw.WheelsetParams())
+    lens(jw.WheelsetParams())  # 0.15, as (lambda p: p.conicity)(...)
+    ```
+    """
+    if isinstance(where, str):
+        names = _field_names(params) if params is not None else None
+        if names is not None and where not in names:
+            raise ValueError(
+                f"where: {where!r} is not a field of {type(params).__name__}; "
+                f"choose from {names}."
+            )
+        return _FieldLens(where)
+    if callable(where):
+        return where
+    raise TypeError(
+        "where must be a lens (e.g. `lambda p: p.speed`) or a field name (e.g. "
+        f"'speed'), got {where!r}."
+    )
+
+
+class _Marker:
+    __slots__ = ("index",)
+
+    def __init__(self, index: int):
+        self.index = index
+
+
+def lens_fields(params: PyTree, where: Where | Sequence[Where]) -> tuple[str, ...]:
+    """The top-level field names of the leaves that `where` selects in `params`, in
+    the lens's order.
+
+    `where` is a lens (it may return several leaves, e.g. `lambda p:
+    (p.static_friction, p.kinetic_friction)`, as for `equinox.tree_at`), a field
+    name, or a sequence of lenses and names. The lens is applied to a copy of
+    `params` whose leaves are markers, so it must select leaves, not compute from
+    them.
+
+    **Arguments:**
+
+    - `params`: the parameters (a `WheelsetParams`, a dataclass, a dict...).
+    - `where`: as above.
+
+    **Returns:** a tuple of field names, one per selected leaf.
+
+    **Example:**
+
+    ```python
+    jw.lens_fields(jw.WheelsetParams(), lambda p: (p.mass, p.conicity))
+    # ("mass", "conicity")
+    jw.lens_fields(jw.WheelsetParams(), ["mass", lambda p: p.conicity])  # the same
+    ```
+    """
+    if isinstance(where, str) or callable(where):
+        wheres = (where,)
+    else:
+        wheres = tuple(where)
+    paths, treedef = jtu.tree_flatten_with_path(params)
+    marked = jtu.tree_unflatten(treedef, [_Marker(i) for i in range(len(paths))])
+    names = []
+    for w in wheres:
+        lens = as_lens(w, params)
+        try:
+            chosen = lens(marked)
+        except Exception as e:  # the lens computes from the leaves, or is wrong
+            raise ValueError(
+                f"where: {w!r} does not select leaves of the parameters ({e})."
+            ) from None
+        hits = jtu.tree_leaves(chosen, is_leaf=lambda x: isinstance(x, _Marker))
+        if not hits or not all(isinstance(h, _Marker) for h in hits):
+            raise ValueError(
+                f"where: {w!r} must select leaves of the parameters (e.g. `lambda p: "
+                "p.speed`), not compute from them."
+            )
+        for h in hits:
+            path = paths[h.index][0]
+            if len(path) != 1:
+                raise ValueError(
+                    f"where: {w!r} selects {jtu.keystr(path)}, not a top-level field."
+                )
+            key = path[0]
+            name = getattr(key, "name", getattr(key, "key", None))
+            names.append(str(name))
+    return tuple(names)
