@@ -10,8 +10,6 @@ $\lambda$, the spring, the masses or $F_k$: continued in $V$ or $\lambda$ the br
 stays at one state, and only its eigenvalues change.
 """
 
-from collections.abc import Callable
-
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Complex, Float
@@ -19,6 +17,7 @@ from jaxtyping import Array, Bool, Complex, Float
 from ._continuation import Branch, continuation, PseudoArclength
 from ._equilibria import boundary_equilibria
 from ._hopf import _jacobians_at, _sorted_eigenvalues
+from ._lens import as_lens, Where
 from ._model import mode_field
 from ._params import WheelsetParams
 from ._repr import pretty_repr
@@ -105,7 +104,7 @@ def _side_problem(x, args):
 
 def boundary_branch(
     params: WheelsetParams,
-    where: Callable[[WheelsetParams], Array] = _speed,
+    where: Where = _speed,
     algorithm: PseudoArclength = PseudoArclength(ds=0.05, ds_max=0.5),
     *,
     side: int = 1,
@@ -128,7 +127,7 @@ def boundary_branch(
     **Arguments:**
 
     - `params`: a scalar [`jaxwheel.WheelsetParams`][], the start of the branch.
-    - `where`: lens of the continued parameter (default: the speed).
+    - `where`: lens (or field name) of the continued parameter (default: the speed).
     - `algorithm`: a [`jaxwheel.PseudoArclength`][].
     - `side`: +1 ($f_+$ at $x_+$) or -1 ($f_-$ at $x_-$).
     - `**options`: run options of [`jaxwheel.continuation`][].
@@ -146,6 +145,7 @@ def boundary_branch(
     """
     if side not in (1, -1):
         raise ValueError(f"side must be +1 or -1, got {side}.")
+    where = as_lens(where, params)
     x_plus, x_minus = boundary_equilibria(params)
     x0 = x_plus if side == 1 else x_minus
     args = (params, jnp.asarray(float(side)))

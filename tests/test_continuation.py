@@ -4,6 +4,7 @@ and the wheelset's boundary equilibria (docs/model.md)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxwheel as jw  # noqa: F401  (enables x64)
 from jaxwheel._continuation import (
@@ -245,3 +246,88 @@ def test_stuck_interval_closed_form():
     # stable below V_H = 44.38 m/s, unstable above (at F_s = 1200)
     np.testing.assert_array_equal(np.asarray(sets.stable)[1:4], [False, True, False])
     assert bool(sets.stable[4])  # 120 m/s < V_H(0.02) = 123.72 m/s
+
+
+def test_field_name_is_the_lens():
+    # "b" names the same leaf as lambda p: p["b"]: the same compiled run (the lens
+    # enters as a mask), so the branches agree exactly; on WheelsetParams the name
+    # "conicity" equals the lens p.conicity in boundary_branch and boundary_hopf.
+    by_lens = _run_family([1.5, 1.0 / 1.5], 1.5, 1.0, 1.0)
+    by_name = continuation(
+        _family,
+        jnp.asarray([1.5, 1.0 / 1.5]),
+        {"a": 1.5, "b": 1.0, "s": 1.0},
+        "b",
+        PseudoArclength(ds=0.05, ds_max=0.2),
+        max_points=100,
+        parameter_bounds=(0.0, 6.0),
+    )
+    assert int(by_name.num_points) == int(by_lens.num_points) > 10
+    np.testing.assert_array_equal(by_name.parameter, by_lens.parameter)
+    np.testing.assert_array_equal(by_name.special_parameter, by_lens.special_parameter)
+    q = P.replace(conicity=0.05)
+    hopf_lens = boundary_hopf(q.replace(speed=50.0), _conicity, guess=0.1)
+    hopf_name = boundary_hopf(q.replace(speed=50.0), "conicity", guess=0.1)
+    assert float(hopf_name.parameter) == float(hopf_lens.parameter)
+    assert jw.lens_fields(P, "conicity") == jw.lens_fields(P, _conicity)
+    assert jw.lens_fields(P, lambda p: (p.mass, p.speed)) == ("mass", "speed")
+    assert jw.as_lens("conicity", P)(P) is _conicity(P)
+
+
+def test_mistyped_field_name_is_a_value_error_naming_it():
+    with pytest.raises(ValueError, match="'conicty' is not a field of WheelsetParams"):
+        boundary_branch(P, "conicty")
+    with pytest.raises(ValueError, match="'conicty' is not a field of WheelsetParams"):
+        boundary_hopf(P, "conicty")
+    with pytest.raises(ValueError, match="'c' is not a field of dict"):
+        continuation(_family, jnp.zeros(2), {"a": 1.0, "b": 1.0, "s": 0.0}, "c")
+    with pytest.raises(ValueError, match="'conicty' is not a field"):
+        jw.lens_fields(P, ["mass", "conicty"])
+    with pytest.raises(TypeError, match="where must be a lens"):
+        jw.as_lens(3, P)
+
+
+def test_one_special_point_enumeration_and_one_stop():
+    # The integer values are stored in Branch.special_kind (equilibria: 1, 2 as
+    # before) and compared by CycleSpecialPoint.kind; names come from the enum.
+    assert {k.name: int(k) for k in jw.SpecialPoint} == {
+        "NONE": 0,
+        "FOLD": 1,
+        "HOPF": 2,
+        "PERIOD_DOUBLING": 3,
+        "NEIMARK_SACKER": 4,
+        "SYMMETRY_BREAKING": 5,
+        "CROSSING_SLIDING": 6,
+    }
+    assert jw.bifurcation_name(6) == "crossing_sliding"
+    assert jw.bifurcation_name(jw.SpecialPoint.HOPF) == "hopf"
+    names = [
+        "max_points",
+        "parameter_bound",
+        "step_size_too_small",
+        "initial_point_failed",
+        "stop_point",
+        "period_limit",
+        "branch_point",
+    ]
+    assert list(ContinuationStop._name_to_item) == names
+    assert not hasattr(jw, "CycleBifurcation") and not hasattr(jw, "CycleStop")
+
+
+def test_cycle_continuation_is_a_continuation_algorithm():
+    cyc = jw.CycleContinuation(ds=0.02, ds_max=0.1)
+    assert isinstance(cyc, jw.AbstractContinuationAlgorithm)
+    assert isinstance(PseudoArclength(), jw.AbstractContinuationAlgorithm)
+    assert issubclass(jw.CycleBranch, jw.AbstractBranch)
+    assert issubclass(jw.Branch, jw.AbstractBranch)
+    # the same step-control fields, checked by the same rule
+    step = ("ds", "ds_min", "ds_max", "theta", "grow", "shrink")
+    for alg in (cyc, PseudoArclength()):
+        assert all(jnp.shape(getattr(alg, n)) == () for n in step)
+    for cls in (jw.CycleContinuation, PseudoArclength):
+        with pytest.raises(ValueError, match=f"{cls.__name__} needs 0 < ds_min"):
+            cls(ds=1.0, ds_max=0.5)
+        with pytest.raises(ValueError, match="theta must lie in"):
+            cls(theta=1.0)
+    with pytest.raises(NotImplementedError, match="continue_cycles"):
+        continuation(_family, jnp.zeros(2), {"a": 1.0, "b": 1.0, "s": 0.0}, _b, cyc)
