@@ -100,6 +100,14 @@ def test_every_option_has_help_with_its_default():
             ["tune", "--objective", "hopf", "--free", "mass", "--bounds", "m"],
             ["--bounds"],
         ),
+        # --parameter names the tuned fields as it names the swept one (--free is
+        # its old spelling)
+        (
+            ["tune", "--parameter", "mass", "--bounds", "conicity=0:1"],
+            ["--bounds names 'conicity'", "not in --parameter"],
+        ),
+        (["tune", "--parameter", "conicty"], ["'conicty' is not a field"]),
+        (["diagram", "--parameter", "conicty", "--num", "2"], ["'conicty'"]),
     ],
 )
 def test_usage_errors_exit_2_with_one_line(capsys, argv, names):

@@ -249,6 +249,27 @@ def test_tune_finds_closed_form_optimum_from_several_starts():
     assert np.all((pts[..., 1] > 1000) & (pts[..., 1] < 3000))
 
 
+def test_tune_where_by_lens_equals_by_name():
+    # One lens selecting two leaves (as for eqx.tree_at), a name and a lens mixed, and
+    # the names: the same problem, so the same BFGS iterates, bitwise; `free` holds
+    # the names in the lens's order (the optimum is the closed form (8e5, 1500)).
+    bounds = {"spring_stiffness": (5e5, 1.5e6), "static_friction": (1000.0, 3000.0)}
+    runs = [
+        jw.tune(_Quadratic(), jw.WheelsetParams(), where, bounds=bounds, progress=False)
+        for where in (
+            ["spring_stiffness", "static_friction"],
+            lambda p: (p.spring_stiffness, p.static_friction),
+            ["spring_stiffness", lambda p: p.static_friction],
+        )
+    ]
+    for res in runs:
+        assert res.free == ("spring_stiffness", "static_friction")
+        np.testing.assert_array_equal(res.history_points, runs[0].history_points)
+    np.testing.assert_allclose(runs[0].optimum, [8e5, 1500.0], rtol=1e-6)
+    with pytest.raises(ValueError, match="twice"):
+        jw.tune(_Quadratic(), jw.WheelsetParams(), ["mass", lambda p: p.mass])
+
+
 def test_tune_raises_hopf_speed_within_bounds():
     # dV_H/dF_s > 0 (test above): the optimum is the upper bound, 2000 N, where
     # V_H is the value boundary_hopf gives directly
