@@ -124,6 +124,20 @@ def test_stuart_landau_and_bautin_fold_closed_forms():
     assert abs(float(fold.orbit.points[0, 0]) - np.sqrt(0.5)) < 1e-6
     assert abs(float(np.max(np.abs(fold.orbit.map_multipliers))) - 1) < 1e-6
     assert bool(branch.stable[0])
+    # the field name is the same lens: the same run, bitwise; the branch answers
+    # with the names of a branch of equilibria (AbstractBranch)
+    by_name = continue_cycles(
+        orbit, where="mu", direction=-1, stop_at=(SpecialPoint.FOLD,)
+    )
+    np.testing.assert_array_equal(by_name.parameter, branch.parameter)
+    assert isinstance(by_name, jw.AbstractBranch)
+    assert by_name.stop == jw.ContinuationStop.stop_point
+    k = by_name.num_special
+    assert int(by_name.special_kind[k - 1]) == SpecialPoint.FOLD
+    assert float(by_name.special_parameter[k - 1]) == float(fold.parameter)
+    np.testing.assert_array_equal(by_name.states[:, :, [0, 2, 3]], by_name.points)
+    with pytest.raises(ValueError, match="'nu' is not a field of Bautin"):
+        continue_cycles(orbit, where="nu")
 
 
 def test_relay_cycle_and_return_map_closed_form():
