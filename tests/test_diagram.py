@@ -262,6 +262,18 @@ def test_sharded_sweep_equals_unsharded(small_diagram, tmp_path):
     np.testing.assert_allclose(np.load(out), small_diagram.points, atol=1e-9)
 
 
+def test_where_by_lens_is_the_field_name():
+    # A lens names the swept field as its name does: the same run, bitwise, and the
+    # diagram (and its netCDF dimension) is labelled with the name.
+    kw = dict(directions=("independent",), mirror=False, classify=False, **SMALL)
+    kw["transient"] = 1.0
+    by_name = jw.diagram(P, [0.15], where="conicity", **kw)
+    by_lens = jw.diagram(P, [0.15], where=lambda p: p.conicity, **kw)
+    assert by_name.parameter == by_lens.parameter == "conicity"
+    np.testing.assert_array_equal(by_name.points, by_lens.points)
+    assert "conicity" in by_lens.to_xarray().dims
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
