@@ -2,8 +2,12 @@ r"""Pseudo-arclength continuation of equilibria, generic in the field and the pa
 
 A branch of equilibria $f(x, \mu) = 0$ of any field $f(x, \text{params})$ is followed in
 one scalar parameter $\mu$ = `where(params)`, selected by a lens (`where=lambda p:
-p.speed`) and set with `equinox.tree_at`, so the same code continues the wheelset in
-speed, conicity or friction, or a textbook system in its own parameters.
+p.speed`, or its field name `where="speed"`) and set with `equinox.tree_at`, so the
+same code continues the wheelset in speed, conicity or friction, or a textbook system
+in its own parameters. The kinds of special point and the stop reasons are shared with
+the continuation of cycles (`SpecialPoint`, `ContinuationStop`), as are the
+step-control fields (`AbstractContinuationAlgorithm`) and the names of the result
+(`AbstractBranch`).
 """
 
 import enum
