@@ -49,10 +49,11 @@ import jax
 import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
-from jaxtyping import Array, ArrayLike, Complex, Float, Int, PyTree
+from jaxtyping import Array, ArrayLike, Complex, Float, Int
 
 from ._autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._hopf import boundary_hopf
+from ._lens import as_lens, lens_fields, Where
 from ._params import check_params, WheelsetParams
 from ._poincare import _run_section, section_state
 from ._repr import pretty_repr
@@ -583,7 +584,7 @@ def _critical_speed(params, where, start_speed, x0, guess, transient, start, alg
     wheelset = isinstance(params, WheelsetParams)
     nan = jnp.asarray(jnp.nan)
     hopf_speed = nan
-    if wheelset and (hopf or start_speed is None):
+    if wheelset and (hopf or (start_speed is None and start is None)):
         hopf_speed = boundary_hopf(
             params, where, search=_HOPF_SEARCH, throw=False
         ).parameter
@@ -649,7 +650,7 @@ def _critical_speed(params, where, start_speed, x0, guess, transient, start, alg
 def critical_speed(
     params: WheelsetParams | AbstractFilippovSystem = WheelsetParams(),
     *,
-    where: Callable[[PyTree], Array] = _speed,
+    where: Where = "speed",
     start_speed: float | None = None,
     x0: Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
     guess: Float[ArrayLike, " 3"] | None = None,
@@ -678,7 +679,7 @@ def critical_speed(
     - `params`: the wheelset parameters (`where(params)` is ignored), or any
         [`jaxwheel.AbstractFilippovSystem`][] (then give `start_speed`, the start
         value of its parameter `where`, and `guess`).
-    - `where`: lens of the continued parameter (the speed).
+    - `where`: the continued parameter, a lens or a field name (the speed).
     - `start_speed`: where the cycle is first found (default: 1.125 times the Hopf
         speed, 50 m/s at the default parameters).
     - `x0`, `transient`: the simulation that reaches the cycle there.
@@ -718,7 +719,11 @@ def critical_speed(
             "params must be a WheelsetParams or an AbstractFilippovSystem, got "
             f"{type(params).__name__}."
         )
-    if where is not _speed and start_speed is None and start is None:
+    where = as_lens(where, params)
+    on_speed = isinstance(params, WheelsetParams) and (
+        lens_fields(params, where) == ("speed",)
+    )
+    if not on_speed and start_speed is None and start is None:
         raise ValueError(
             "critical_speed in a parameter other than the speed needs start_speed."
         )

@@ -367,12 +367,12 @@ class CycleEval(eqx.Module):
     ok: Bool[Array, ""]
 
 
-def evaluate(u, params, where, k: int, sh: Shooting) -> CycleEval:
+def evaluate(u, params, where, k: int, sh: Shooting, live=True) -> CycleEval:
     """$F$, its Jacobian in $(z, \\mu)$ and the period's measures at `u`."""
     basis = jnp.eye(4, dtype=u.dtype)
 
     def f(v):
-        out, diag = measure(v[:3], at(params, where, v[3]), k, sh)
+        out, diag = measure(v[:3], at(params, where, v[3]), k, sh, live)
         return out, diag
 
     def jvp(d):
