@@ -434,11 +434,15 @@ def figure(data, path):
     v0 = np.array([r["small_end"]["speed"] for r in rows])
     fig, ax = plt.subplots(2, 2, figsize=(12, 9))
     ax = ax.ravel()
-    ax[0].plot(L, vh, "k-", label="$V_H$ (B(V) = 0)")
-    ax[0].plot(L, vs, "C0o", ms=3, label="$V^*$ (fold of cycles)")
-    ax[0].set(xlabel="conicity $\\lambda$", ylabel="speed [m/s]", yscale="log")
+    ystar = np.array([r["fold"]["y"] for r in rows])
+    stick = np.array([r["fold"]["stick_time"] for r in rows])
+    ax[0].plot(L, 1e3 * ystar, "C0o-", ms=3, label="fold amplitude $y^*$ [mm]")
+    ax[0].plot(L, 1e3 * stick, "C1s-", ms=3, label="stick time at the fold [ms]")
+    for b in data.get("bisection", []):
+        ax[0].axvline(b["estimate"], color="C0", ls="--", lw=0.8)
+    ax[0].set(xlabel="conicity $\\lambda$", ylim=(0, None))
+    ax[0].set_title("the fold where $V^* = V_H$ (dashed) is an ordinary one")
     ax[0].legend()
-    ax[0].set_title("Hopf and critical speed")
     ax[1].axhline(0, color="k", lw=0.8)
     ax[1].plot(L, vs - vh, "C0o-", label="$V^* - V_H$ (the issue's band)")
     ax[1].plot(L, v0 - vh, "C3s-", label="$V_0 - V_H$ (small cycles born)")
@@ -459,8 +463,12 @@ def figure(data, path):
     ax[2].semilogy(v[keep & s], y[keep & s], "C0.", label="stable cycles")
     ax[2].semilogy(v[keep & ~s], y[keep & ~s], "C3.", label="unstable cycles")
     ax[2].axvline(0, color="k", lw=0.8, label="$V_H$")
-    ax[2].axvline(ex["fold"]["speed"] - ex["hopf_speed"], color="C0", ls="--")
-    ax[2].axvline(ex["small_end"]["speed"] - ex["hopf_speed"], color="C3", ls="--")
+    ax[2].axvline(
+        ex["fold"]["speed"] - ex["hopf_speed"], color="C0", ls="--", label="$V^*$"
+    )
+    ax[2].axvline(
+        ex["small_end"]["speed"] - ex["hopf_speed"], color="C3", ls="--", label="$V_0$"
+    )
     ax[2].set(
         xlabel="$V - V_H$ [m/s]",
         ylabel="cycle amplitude y at the section [m]",
@@ -503,7 +511,13 @@ def main(argv=None):
     )
     ap.add_argument("--t-short", type=float, default=150.0, help="small starts [s]")
     ap.add_argument("--t-long", type=float, default=600.0, help="other starts [s]")
+    ap.add_argument(
+        "--plot-only", action="store_true", help="only redraw the figure from --out"
+    )
     args = ap.parse_args(argv)
+    if args.plot_only:
+        figure(json.loads(pathlib.Path(args.out).read_text()), args.figure)
+        return
     grid = QUICK_GRID if args.quick else GRID
     brute = QUICK_BRUTE if args.quick else BRUTE
     times = {}
