@@ -501,7 +501,9 @@ def main(argv=None):
     ap.add_argument(
         "--out", default=str(ROOT / "band_study.json"), help="the JSON written"
     )
-    ap.add_argument("--figure", default=str(ROOT / "band_study.png"))
+    ap.add_argument(
+        "--figure", default=str(ROOT / "band_study.png"), help="the PNG written"
+    )
     ap.add_argument("--bisect-steps", type=int, default=6)
     ap.add_argument(
         "--reuse",
