@@ -63,6 +63,7 @@ MODULE_AREAS = {
     "jaxwheel._periodic": "Periodic orbits & cycle bifurcations",
     "jaxwheel._hunting_cycle": "Periodic orbits & cycle bifurcations",
     "jaxwheel._critical": "Periodic orbits & cycle bifurcations",
+    "jaxwheel._shooting": "Periodic orbits & cycle bifurcations",
     "jaxwheel._diagram": "Diagrams, Lyapunov & classification",
     "jaxwheel._lyapunov": "Diagrams, Lyapunov & classification",
     "jaxwheel._classify": "Diagrams, Lyapunov & classification",

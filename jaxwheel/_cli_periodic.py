@@ -63,7 +63,7 @@ def _run_critical(args) -> int:
         cs = critical_speed(
             params,
             start_speed=args.start_speed,
-            x0=x0,
+            guess=x0,
             transient=args.transient,
             hopf=not args.no_hopf,
             search=FoldSearch(shooting=_shooting(args)),

@@ -580,7 +580,7 @@ def _as_float_leaves(tree):
 
 
 @eqx.filter_jit
-def _critical_speed(params, where, start_speed, x0, guess, transient, start, alg, hopf):
+def _critical_speed(params, where, start_speed, guess, transient, start, alg, hopf):
     wheelset = isinstance(params, WheelsetParams)
     nan = jnp.asarray(jnp.nan)
     hopf_speed = nan
@@ -596,10 +596,10 @@ def _critical_speed(params, where, start_speed, x0, guess, transient, start, alg
         warm = True
     else:
         warm = False
-        if guess is None:
+        if guess.shape == (4,):
             _, lanes = _run_section(
                 at(frozen, where, start_speed),
-                x0,
+                guess,
                 transient=transient,
                 n_points=1,
                 t_max=transient + 50.0,
@@ -652,8 +652,7 @@ def critical_speed(
     *,
     where: Where = "speed",
     start_speed: float | None = None,
-    x0: Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
-    guess: Float[ArrayLike, " 3"] | None = None,
+    guess: Float[ArrayLike, " 3"] | Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
     transient: float = 20.0,
     start: CriticalSpeed | None = None,
     search: FoldSearch = FoldSearch(),
@@ -661,8 +660,9 @@ def critical_speed(
 ) -> CriticalSpeed:
     r"""The nonlinear critical speed: the fold of the hunting-cycle branch.
 
-    The hunting cycle is reached by simulation at `start_speed` from `x0` after
-    `transient` seconds (or taken from `guess`), polished by Newton's method and
+    The hunting cycle at `start_speed` is shot for from `guess` (section
+    coordinates, or a state simulated for `transient` seconds, as in
+    [`jaxwheel.periodic_orbit`][]), polished by Newton's method and
     continued down in amplitude until the branch turns; the fold is then located by
     its defining system (module docstring). With `start` (a result for nearby
     parameters) the search starts from its cycle just above the fold, at that
@@ -678,13 +678,14 @@ def critical_speed(
 
     - `params`: the wheelset parameters (`where(params)` is ignored), or any
         [`jaxwheel.AbstractFilippovSystem`][] (then give `start_speed`, the start
-        value of its parameter `where`, and `guess`).
+        value of its parameter `where`).
     - `where`: the continued parameter, a lens or a field name (the speed).
     - `start_speed`: where the cycle is first found (default: 1.125 times the Hopf
         speed, 50 m/s at the default parameters).
-    - `x0`, `transient`: the simulation that reaches the cycle there.
-    - `guess`: section coordinates $(y, \psi, \dot\psi)$ of the cycle at
-        `start_speed` instead of the simulation.
+    - `guess`, `transient`: where shooting starts at `start_speed`: section
+        coordinates $(y, \psi, \dot\psi)$ near the cycle, or a state of 4 from
+        which the motion is simulated for `transient` seconds (default
+        $(0.01, 0, 0, 0)$).
     - `start`: a [`jaxwheel.CriticalSpeed`][] to warm-start from.
     - `search`: the search's options and the shooting options
         ([`jaxwheel.FoldSearch`][]).
@@ -710,10 +711,7 @@ def critical_speed(
                 "critical_speed of a general system needs start_speed (the start "
                 "value of its parameter `where`)."
             )
-        if guess is None and start is None:
-            raise ValueError(
-                "critical_speed of a general system needs guess (section coordinates)."
-            )
+
     else:
         raise TypeError(
             "params must be a WheelsetParams or an AbstractFilippovSystem, got "
@@ -731,19 +729,16 @@ def critical_speed(
         raise ValueError(f"transient must be finite and >= 0, got {transient}.")
     if start_speed is not None:
         start_speed = jnp.asarray(start_speed, dtype=float)
-    if guess is not None:
-        guess = jnp.asarray(guess, dtype=float)
-        if guess.shape != (3,):
-            raise ValueError(
-                f"guess must be section coordinates (y, psi, psidot), got shape "
-                f"{guess.shape}."
-            )
-    x0 = jnp.asarray(x0, dtype=float)
+    guess = jnp.asarray(guess, dtype=float)
+    if guess.shape not in ((3,), (4,)):
+        raise ValueError(
+            "guess must be section coordinates (y, psi, psidot) or a state of 4, got "
+            f"shape {guess.shape}."
+        )
     return _critical_speed(
         params,
         where,
         start_speed,
-        x0,
         guess,
         jnp.asarray(transient, dtype=float),
         start,

@@ -34,6 +34,7 @@ from ._repr import pretty_repr
 from ._shooting import measure, newton, Shooting
 
 
+_DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
 _Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot)
 _MARGIN = 1e-6  # relative arrival margin below which the event sequence may change
 _CONDITION = 1e-6  # smallest singular value of DP - I below which we call it a fold
@@ -192,9 +193,8 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
 
 def hunting_cycle(
     params: WheelsetParams,
+    guess: Float[ArrayLike, " 3"] | Float[ArrayLike, " 4"] | None = None,
     *,
-    guess: Float[ArrayLike, " 3"] | None = None,
-    x0: Float[ArrayLike, " 4"] = (0.01, 0.0, 0.0, 0.0),
     transient: float = 20.0,
     k: int = 1,
     shooting: Shooting = Shooting(),
@@ -202,17 +202,18 @@ def hunting_cycle(
     r"""The period-$k$ cycle at `params` (speed included) and its differentiable
     measures (module docstring).
 
-    Newton's method on $P^k(z) - z = 0$ starts from `guess` (section coordinates
-    $(y, \psi, \dot\psi)$) or, without one, from the $k$-th section point reached
-    by simulating from `x0` for `transient` seconds. Everything runs in JAX:
-    `jax.jit`, `jax.vmap` over stacked parameters, `jax.grad` and `jax.jacfwd` of
-    `amplitude`, `period`, `stick_time` and `point` in the parameters (the guess and
-    `x0` are not differentiated).
+    Newton's method on $P^k(z) - z = 0$ starts from `guess`: section coordinates
+    $(y, \psi, \dot\psi)$, or a state of 4 from which the motion is simulated for
+    `transient` seconds and its $k$-th section point taken (as in
+    [`jaxwheel.periodic_orbit`][]; the default state is $(0.01, 0, 0, 0)$).
+    Everything runs in JAX: `jax.jit`, `jax.vmap` over stacked parameters,
+    `jax.grad` and `jax.jacfwd` of `amplitude`, `period`, `stick_time` and `point`
+    in the parameters (the guess is not differentiated).
 
     **Arguments:**
 
     - `params`: the wheelset parameters.
-    - `guess`, `x0`, `transient`: where Newton starts.
+    - `guess`, `transient`: where Newton starts.
     - `k`: returns per period.
     - `shooting`: integrator tolerances (1e-10 by default: the Jacobian, and so the
         derivatives, are accurate to about 1e-6 relative) and Newton options.
@@ -236,12 +237,13 @@ def hunting_cycle(
     if not np.isfinite(transient) or transient < 0:
         raise ValueError(f"transient must be finite and >= 0, got {transient}.")
     params = check_params(_float_params(params))
-    if guess is not None:
-        guess = jnp.asarray(guess, dtype=float)
-        if guess.shape[-1:] != (3,):
-            raise ValueError(
-                f"guess must be section coordinates (y, psi, psidot), got shape "
-                f"{guess.shape}."
-            )
-    x0 = jnp.asarray(x0, dtype=float)
+    guess = jnp.asarray(_DEFAULT_STATE if guess is None else guess, dtype=float)
+    if guess.shape[-1:] not in ((3,), (4,)):
+        raise ValueError(
+            "guess must be section coordinates (y, psi, psidot) or a state of 4, got "
+            f"shape {guess.shape}."
+        )
+    if guess.shape[-1] == 4:
+        return _hunting_cycle(params, None, guess, float(transient), int(k), shooting)
+    x0 = jnp.asarray(_DEFAULT_STATE, dtype=float)
     return _hunting_cycle(params, guess, x0, float(transient), int(k), shooting)

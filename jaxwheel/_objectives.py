@@ -114,7 +114,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
 
     $$V^*:\ P(z^*, V^*) = z^*,\quad \det(D_zP(z^*, V^*) - I) = 0$$
 
-    **Arguments:** `start`, `start_speed`, `x0`, `transient`: as
+    **Arguments:** `start`, `start_speed`, `guess`, `transient`: as
     [`jaxwheel.critical_speed`][] (`start` is a [`jaxwheel.CriticalSpeed`][] for
     nearby parameters).
 
@@ -129,7 +129,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
 
     start: CriticalSpeed | None = None
     start_speed: float | None = None
-    x0: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
+    guess: tuple[float, ...] = (0.01, 0.0, 0.0, 0.0)
     transient: float = 20.0
     name: ClassVar[str] = "critical"
     unit: ClassVar[str] = "m/s"
@@ -139,7 +139,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
             params,
             start=self.start,
             start_speed=self.start_speed,
-            x0=self.x0,
+            guess=self.guess,
             transient=self.transient,
             hopf=False,
         )
@@ -150,7 +150,6 @@ class NonlinearCriticalSpeed(AbstractObjective):
 class _CycleObjective(AbstractObjective):
     speed: float | None = None
     guess: ArrayLike | None = None
-    x0: tuple[float, float, float, float] = (0.01, 0.0, 0.0, 0.0)
     transient: float = 20.0
     k: int = eqx.field(default=1, static=True)
     shooting: Shooting = Shooting()
@@ -161,8 +160,7 @@ class _CycleObjective(AbstractObjective):
             params = params.replace(speed=self.speed)
         c = hunting_cycle(
             params,
-            guess=self.guess,
-            x0=self.x0,
+            self.guess,
             transient=self.transient,
             k=self.k,
             shooting=self.shooting,
@@ -172,8 +170,8 @@ class _CycleObjective(AbstractObjective):
 
 class CycleAmplitude(_CycleObjective):
     r"""Amplitude [m] (largest $y$ at the section) of the hunting cycle at `speed`
-    (default `params.speed`), by shooting from `guess` or from a simulation of
-    `transient` seconds from `x0` ([`jaxwheel.hunting_cycle`][]). Name
+    (default `params.speed`), by shooting from `guess` (a section point, or a state
+    simulated for `transient` seconds: [`jaxwheel.hunting_cycle`][]). Name
     `"amplitude"`, `jit`-able.
 
     $$J = \max_{i < k} y_i,\qquad P^k(z^*) = z^*$$
@@ -181,9 +179,8 @@ class CycleAmplitude(_CycleObjective):
     **Arguments:**
 
     - `speed`: the speed [m/s] (default: `params.speed`).
-    - `guess`: a section point $(y, \psi, \dot\psi)$ to shoot from (default: the
-        end of the transient).
-    - `x0`, `transient`: the simulation that provides the guess.
+    - `guess`, `transient`: where shooting starts, as in
+        [`jaxwheel.hunting_cycle`][] (default: a simulation from $(0.01, 0, 0, 0)$).
     - `k`: returns per period; `shooting`: a [`jaxwheel.Shooting`][].
 
     **Example:**

@@ -321,6 +321,13 @@ def _shoot(z, params, k: int, alg: Shooting):
     return sol.u[:3], sol.steps, sol.result
 
 
+@eqx.filter_jit
+def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
+    params = jax.lax.stop_gradient(params)
+    sol = newton(u_pred, normal, normal @ u_pred, params, where, k, alg)
+    return sol.u, sol.steps, sol.result
+
+
 def _newton(z, params, dparams, k, alg: Shooting):
     """Newton on P^k(z) - z at fixed parameters (the damped Newton of
     `jaxwheel._shooting`, in JAX), then the host's evaluation of the result;
@@ -518,7 +525,6 @@ def _failed_orbit(params, z, k, steps) -> PeriodicOrbit:
 # ---------------------------------------------------------------------------------
 # Continuation of cycles
 # ---------------------------------------------------------------------------------
-
 
 
 @pretty_repr
@@ -736,30 +742,26 @@ class _Continuer:
         return np.concatenate([ev.jacobian - np.eye(3), ev.d_mu[:, None]], axis=1)
 
     def correct(self, u_pred, normal):
-        """Newton on F = 0, normal . (u - u_pred) = 0; returns (u, ev, steps) or
-        None."""
-        u = np.array(u_pred, dtype=float)
-        scale = np.abs(normal) * (1 + np.abs(u_pred))
-        for it in range(self.alg.max_corrector_steps + 1):
-            ev = self.evaluate(u)
-            if not ev.ok:
-                return None
-            g = float(normal @ (u - u_pred))
-            small = np.max(np.abs(ev.residual) / self.sh._weights(u[:3])) <= 1
-            if small and abs(g) <= 1e-10 * np.sum(scale):
-                return u, ev, it
-            if it == self.alg.max_corrector_steps:
-                return None
-            a = np.concatenate([self.jacobian(ev), normal[None, :]], axis=0)
-            rhs = -np.concatenate([ev.residual, [g]])
-            try:
-                du = np.linalg.solve(a, rhs)
-            except np.linalg.LinAlgError:
-                return None
-            if not np.all(np.isfinite(du)):
-                return None
-            u = u + du
-        return None
+        """Newton on F = 0, normal . (u - u_pred) = 0 (the damped Newton of
+        `jaxwheel._shooting`, in JAX); returns (u, ev, steps) or None."""
+        sh = eqx.tree_at(
+            lambda s: s.max_iterations, self.sh, int(self.alg.max_corrector_steps)
+        )
+        u, steps, result = _correct(
+            jnp.asarray(u_pred, dtype=float),
+            jnp.asarray(normal, dtype=float),
+            self.params,
+            self.where,
+            self.k,
+            sh,
+        )
+        if int(result) != 0:
+            return None
+        u = np.asarray(u)
+        ev = self.evaluate(u)
+        if not ev.ok:
+            return None
+        return u, ev, int(steps)
 
     def point(self, u, ev, t_prev, w_prev, orbit=True, warn=False) -> _Point:
         a = np.concatenate([self.jacobian(ev), (w_prev * t_prev)[None, :]], axis=0)

@@ -6,6 +6,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ._continuation import Branch, SpecialPoint
+from ._critical import CriticalSpeed, CriticalSpeedResult
 from ._hopf import HopfSweep, sign_changes
 
 
@@ -78,6 +79,59 @@ def plot_conicity_study(sweep: HopfSweep, *, fig: Figure | None = None) -> Figur
     ```
     """
     return plot_hopf_sweep(sweep, xlabel=r"conicity $\lambda$", fig=fig)
+
+
+def plot_hysteresis_band(
+    values,
+    critical: CriticalSpeed,
+    *,
+    xlabel: str = r"conicity $\lambda$",
+    fig: Figure | None = None,
+) -> Figure:
+    r"""The nonlinear critical speed $V^*$ and the Hopf speed $V_H$ against a
+    parameter (top), and the band $V^* - V_H$ (bottom), from one batched
+    [`jaxwheel.critical_speed`][]; lanes without a fold are marked on the axis.
+
+    **Arguments:**
+
+    - `values`: the parameter values of the lanes (the horizontal axis).
+    - `critical`: a [`jaxwheel.CriticalSpeed`][] with one batch axis over `values`.
+    - `xlabel`: label of the horizontal axis.
+    - `fig`: an empty `matplotlib.figure.Figure` to draw into (default: a new one).
+
+    **Returns:** the figure.
+
+    **Example:**
+
+    ```python
+    from jaxwheel.plot import plot_hysteresis_band
+    lams = jnp.linspace(0.03, 0.6, 24)
+    ps = jw.stack_params([jw.WheelsetParams(conicity=c) for c in lams])
+    band = jax.vmap(jw.critical_speed)(ps)
+    plot_hysteresis_band(lams, band).savefig("band.png")
+    ```
+    """
+    fig = Figure(figsize=(6.4, 6.0)) if fig is None else fig
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    x = np.asarray(values, dtype=float)
+    v_star = np.asarray(critical.speed)
+    v_h = np.asarray(critical.hopf_speed)
+    found = np.asarray(critical.result._value) == CriticalSpeedResult.successful._value
+    top.plot(x, v_h, "-", color="C0", label="$V_H$ (B(V) = 0)")
+    top.plot(x[found], v_star[found], "o", ms=3, color="C3", label="$V^*$ (fold)")
+    top.set_ylabel("speed [m/s]")
+    top.legend()
+    width = v_star - v_h
+    bottom.axhline(0.0, color="0.5", lw=0.8)
+    bottom.plot(x[found], width[found], "o-", ms=3, color="C3")
+    if np.any(~found):
+        bottom.plot(
+            x[~found], np.zeros(np.sum(~found)), "x", color="k", label="no fold found"
+        )
+        bottom.legend()
+    bottom.set_ylabel("$V^* - V_H$ [m/s]")
+    bottom.set_xlabel(xlabel)
+    return fig
 
 
 def plot_branch(

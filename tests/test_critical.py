@@ -54,15 +54,19 @@ def test_bautin_fold_closed_form():
     assert abs(float(cs.speed) + 0.25) < 1e-8
     assert abs(float(cs.amplitude) - np.sqrt(0.5)) < 1e-6
     assert abs(float(cs.period) - 2 * np.pi) < 1e-8
-    # d mu*/dc at the fold: mu* = -c^2/(4 d) for r' = r(mu + c r^2 + d r^4), so
-    # d mu*/dc = -c/(2d) = 1/2 and d mu*/dd = c^2/(4 d^2) = 1/4
+    # the fold of r' = r(mu + c r^2 + d r^4) is the extremum of mu = -c rho - d rho^2
+    # over rho = r^2: mu* = c^2/(4d), so d mu*/dc = c/(2d) = -1/2,
+    # d mu*/dd = -c^2/(4 d^2) = -1/4, and nothing depends on the frequency
     grad = jax.grad(
-        lambda s: jw.critical_speed(
-            s, where=lambda s: s.mu, start_speed=0.0, guess=[0.9, 0.0, 0.0]
-        ).speed
+        lambda s: (
+            jw.critical_speed(
+                s, where=lambda s: s.mu, start_speed=0.0, guess=[0.9, 0.0, 0.0]
+            ).speed
+        )
     )(system)
-    assert abs(float(grad.c) - 0.5) < 1e-6
-    assert abs(float(grad.d) - 0.25) < 1e-6
+    assert abs(float(grad.c) + 0.5) < 1e-6
+    assert abs(float(grad.d) + 0.25) < 1e-6
+    assert abs(float(grad.omega)) < 1e-6
     assert float(grad.mu) == 0.0  # the continued parameter itself
 
 
@@ -164,6 +168,28 @@ def test_no_threads_in_the_package():
 
 def test_start_failure_is_a_code_not_an_exception():
     # from the stuck state there is no cycle to start from: a code, NaN
-    cs = jw.critical_speed(P, x0=jnp.zeros(4), hopf=False)
+    cs = jw.critical_speed(P, guess=jnp.zeros(4), hopf=False)
     assert cs.result == jw.CriticalSpeedResult.start_failed
     assert np.isnan(float(cs.speed))
+
+
+def test_band_closes_once_at_an_ordinary_fold():
+    # V* - V_H falls with conicity and changes sign near 0.3256 (docs/band_study.py
+    # brackets it by bisection with the host continuation in [0.32531, 0.32563]);
+    # here a secant on the JAX critical speed. At the crossing the fold still has
+    # its amplitude (1.75 mm) and stick phases: not where the fold meets a Hopf point
+    def width(c):
+        cs = jw.critical_speed(P.replace(conicity=c))
+        assert cs.result == SUCCESS
+        return float(cs.speed - cs.hopf_speed), cs
+
+    a, b = 0.32, 0.33
+    wa, wb = width(a)[0], width(b)[0]
+    assert wa > 0 > wb
+    for _ in range(3):
+        a, wa, b = b, wb, b - wb * (b - a) / (wb - wa)
+        wb, cs = width(b)
+    assert abs(wb) < 1e-6
+    assert 0.32531 < b < 0.32563
+    assert abs(float(cs.amplitude) - 1.75e-3) < 0.01e-3
+    assert float(cs.stick_time) > 1e-3

@@ -133,6 +133,7 @@ CHECKS = {
         ),
         Stated("44.445005 m/s (B(V) Hopf: 44.3788)", "[crit.speed, crit.hopf_speed]"),
         Stated("-1.566e-4 (m/s)/N", "g.static_friction"),
+        Stated("0.0923, 0.0057, -0.0137 m/s", "band.speed - band.hopf_speed"),
         Stated("period doubling at 60.12797 m/s", "pd.parameter"),
         Stated("k = 4, at 60.1303 m/s", "[four.k, four.params.speed]"),
         Stated("at 60.7896 m/s", "more.special[0].parameter"),
@@ -341,7 +342,23 @@ STUDY = (
     "the up-sweep study (README: why the hysteresis is as wide as it is), measured "
     "once at rounding level; docs/upsweep_study.py reproduces it (minutes)"
 )
+BAND = (
+    "the band study (docs/band_study.py: the cycle branch continued past its fold to "
+    "its small end, with brute force), measured once; minutes"
+)
 README_NUMBERS = {
+    "1.125": INPUT,
+    "0.12": INPUT,
+    "0.30": INPUT,
+    "0.40": INPUT,
+    "0.03": INPUT,
+    "0.342": PAPER,
+    "0.418": PAPER,
+    "0.3256": "tests/test_critical.py::test_band_closes_once_at_an_ordinary_fold",
+    "1.75": "tests/test_critical.py::test_band_closes_once_at_an_ordinary_fold",
+    "0.044": BAND,
+    "0.80": BAND,
+    "44.5535": BAND,
     "0.01": INPUT,
     "0.001": INPUT,
     "0.6": INPUT,
