@@ -584,7 +584,7 @@ def _critical_speed(params, where, start_speed, guess, transient, start, alg, ho
     wheelset = isinstance(params, WheelsetParams)
     nan = jnp.asarray(jnp.nan)
     hopf_speed = nan
-    if wheelset and (hopf or (start_speed is None and start is None)):
+    if wheelset:
         hopf_speed = boundary_hopf(
             params, where, search=_HOPF_SEARCH, throw=False
         ).parameter
@@ -631,7 +631,7 @@ def _critical_speed(params, where, start_speed, guess, transient, start, alg, ho
     code = eqx.tree_at(lambda r: r._value, code, result)
     return CriticalSpeed(
         speed=out["speed"],
-        hopf_speed=hopf_speed if hopf else nan,
+        hopf_speed=jnp.where(hopf, hopf_speed, nan),
         state=out["state"],
         amplitude=out["amplitude"],
         period=out["period"],
@@ -743,5 +743,5 @@ def critical_speed(
         jnp.asarray(transient, dtype=float),
         start,
         search,
-        bool(hopf),
+        jnp.asarray(bool(hopf)),
     )

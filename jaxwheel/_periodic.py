@@ -71,6 +71,7 @@ from ._repr import pretty_repr
 from ._shooting import (
     _Run,
     newton,
+    period_events,
     run_lane,  # noqa: F401 (re-exported for the older import path)
     Shooting,
     ShootingResult,
@@ -232,36 +233,33 @@ def _by_modulus(values):
     return values[np.argsort(-np.abs(values), kind="stable")]
 
 
-def _stick_segments(ev: _MapEval):
-    """Stick segments per period from the events of one period started at a section
-    point: entries into stick at (0, T], each lasting to the next event; one entering
-    at T lasts as long as the stick at t = 0 (periodicity)."""
+def _events(ev: _MapEval, params):
     run = ev.run
-    idx = ev.events
-    times = run.event_times[idx]
-    modes = run.event_modes[idx]
-    first_end = times[0] if (run.mode0 == 0 and len(times)) else 0.0
-    durations = []
-    for j in range(len(idx)):
-        if modes[j] != 0:
-            continue
-        if j + 1 < len(idx):
-            durations.append(times[j + 1] - times[j])
-        else:
-            durations.append(first_end)
-    return np.asarray(durations, dtype=float)
+    return period_events(
+        run.event_times,
+        run.event_modes,
+        run.event_states,
+        len(run.event_times),
+        run.mode0,
+        ev.period,
+        _system(params),
+    )
+
+
+def _stick_segments(ev: _MapEval, params):
+    """Stick segments per period from the events of one period started at a section
+    point (`jaxwheel._shooting.period_events`): their durations in order."""
+    e = _events(ev, params)
+    return np.asarray(e.duration)[np.asarray(e.entry)]
 
 
 def _arrivals(ev: _MapEval, params):
     """Arrivals on Sigma during one period: indices into the run's events, the side
     arrived from, and s*R - F_s there."""
-    run = ev.run
-    prev = run.previous_modes()[ev.events]
-    arrive = prev != 0
-    idx = ev.events[arrive]
-    side = prev[arrive]
-    fs = float(_system(params).stick_bound)
-    return idx, side, side * run.event_force[idx] - fs
+    e = _events(ev, params)
+    arrive = np.asarray(e.arrival)
+    idx = np.nonzero(arrive)[0]
+    return idx, np.asarray(e.previous)[arrive], np.asarray(e.arrival_force)[arrive]
 
 
 def _mirror(ev: _MapEval, params):
@@ -293,7 +291,7 @@ class _Analysis:
     def __init__(self, ev: _MapEval, params, alg: Shooting):
         self.ev = ev
         self.multipliers = _by_modulus(np.linalg.eigvals(ev.jacobian))
-        self.durations = _stick_segments(ev)
+        self.durations = _stick_segments(ev, params)
         _, _, self.arrival_force = _arrivals(ev, params)
         i, dist = _mirror(ev, params)
         self.mirror_distance = dist

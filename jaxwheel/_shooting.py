@@ -303,6 +303,49 @@ def at(params, where, mu):
     return eqx.tree_at(where, params, jnp.asarray(mu, dtype=jnp.result_type(float)))
 
 
+class PeriodEvents(eqx.Module):
+    """The events of one period started at a section point, per event (the one
+    definition of the stick segments and arrivals that every result reports)."""
+
+    valid: Bool[Array, " e"]  # the event lies in (0, T]
+    entry: Bool[Array, " e"]  # it enters stick
+    arrival: Bool[Array, " e"]  # it is an arrival on Sigma (from slip)
+    previous: Int[Array, " e"]  # the mode before it
+    duration: Float[Array, " e"]  # how long the mode it enters lasts
+    arrival_force: Float[Array, " e"]  # s R - F_s [N], s the side arrived from
+
+
+def period_events(times, modes, states, num_events, mode0, period, system):
+    r"""[`PeriodEvents`] from an event record (arrays of any length, the first
+    `num_events` valid; numpy or traced). A stick entered at $T$ lasts as long as
+    the one the period started in (periodicity); $sR - F_s < 0$ at an arrival
+    means the damper sticks there, $= 0$ a crossing-sliding bifurcation."""
+    times = jnp.asarray(times)
+    modes = jnp.asarray(modes)
+    states = jnp.asarray(states)
+    mode0 = jnp.asarray(mode0, modes.dtype)
+    e = times.shape[0]
+    valid = (jnp.arange(e) < num_events) & (times <= period * (1 + 1e-12))
+    times = jnp.where(valid, times, 0.0)
+    first_end = jnp.where(mode0 == 0, times[0], 0.0) if e else 0.0
+    nxt_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])[:e]
+    nxt = jnp.concatenate([times[1:], jnp.zeros((1,), times.dtype)])[:e]
+    duration = jnp.where(nxt_valid, nxt - times, first_end)
+    previous = jnp.concatenate([mode0[None], modes[:-1]])[:e]
+    states = jnp.where(valid[:, None], states, 0.0)
+    force = jax.vmap(lambda x: system.switching_force(tuple(x[i] for i in range(4))))(
+        states
+    )
+    return PeriodEvents(
+        valid=valid,
+        entry=valid & (modes == 0),
+        arrival=valid & (previous != 0),
+        previous=previous,
+        duration=duration,
+        arrival_force=previous * force - system.stick_bound,
+    )
+
+
 def measure(z, params, k: int, sh: Shooting, live=True):
     r"""One period from the section point `z`: the differentiable values
     `(F, T, amplitude, stick_time)` and undifferentiated diagnostics
@@ -320,30 +363,22 @@ def measure(z, params, k: int, sh: Shooting, live=True):
 
     system = system_of(params)
     mode0 = start_mode(system, tuple(x0[i] for i in range(4)))
-    times, modes = lane.event_times, lane.event_modes
-    e = times.shape[0]
-    valid = (jnp.arange(e) < lane.num_events) & (times <= period * (1 + 1e-12))
-    times = jnp.where(valid, times, 0.0)
-    # a stick entered at T lasts as long as the one the period started in
-    first_end = jnp.where(mode0 == 0, times[0], 0.0)
-    nxt_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
-    nxt = jnp.concatenate([times[1:], jnp.zeros((1,), times.dtype)])
-    duration = jnp.where(nxt_valid, nxt - times, first_end)
-    entry = valid & (modes == 0)
-    stick = jnp.sum(jnp.where(entry, duration, 0.0))
-
-    previous = jnp.concatenate([mode0[None], modes[:-1]])
-    arrival = valid & (previous != 0)
-    states = jnp.where(valid[:, None], lane.event_states, 0.0)
-    force = jax.vmap(lambda x: system.switching_force(tuple(x[i] for i in range(4))))(
-        states
+    ev = period_events(
+        lane.event_times,
+        lane.event_modes,
+        lane.event_states,
+        lane.num_events,
+        mode0,
+        period,
+        system,
     )
-    fs = system.stick_bound
-    relative = (previous * force - fs) / jnp.maximum(fs, 1e-300)
+    entry = ev.entry
+    stick = jnp.sum(jnp.where(entry, ev.duration, 0.0))
+    relative = ev.arrival_force / jnp.maximum(system.stick_bound, 1e-300)
     # signed: > 0 when every arrival crosses, < 0 when one sticks
-    margin = jnp.min(jnp.where(arrival, relative, jnp.inf))
+    margin = jnp.min(jnp.where(ev.arrival, relative, jnp.inf))
     # unsigned: how close the event sequence is to changing
-    closeness = jnp.min(jnp.where(arrival, jnp.abs(relative), jnp.inf))
+    closeness = jnp.min(jnp.where(ev.arrival, jnp.abs(relative), jnp.inf))
     diagnostics = (
         ok,
         jnp.sum(entry).astype(jnp.int32),

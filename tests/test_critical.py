@@ -77,7 +77,7 @@ def test_derivatives_against_central_differences(default):
     grad = jax.grad(speed)(P)
     # README: dV*/dF_s = -1.566e-4 (m/s)/N
     assert abs(float(grad.static_friction) + 1.566e-4) < 5e-8
-    jac = jax.jit(jax.jacfwd(speed))(P)
+    jac = jax.jacfwd(speed)(P)
     # central differences with steps where truncation (~h^2) and the fold's
     # location error (~1e-10 m/s) are both below 1e-5 of the derivative
     for name, h in (
@@ -119,6 +119,20 @@ def test_vmap_equals_single_calls_and_no_retrace(default):
     assert _critical_speed._cached._cache_size() == size
 
 
+# The fold of the same branch located independently by the host pseudo-arclength
+# continuation (`continue_cycles` from a cycle at 1.125 V_H, fold = sign change of the
+# tangent's speed component, refined to 1e-7 in arclength): conicity from
+# docs/band_study.json, the others from the same procedure
+HOST_FOLDS = {
+    ("conicity", 0.03): 100.70509148929033,
+    ("conicity", 0.05): 77.52975991709853,
+    ("conicity", 0.08): 61.063615686078656,
+    ("conicity", 0.1): 54.542883654499015,
+    ("conicity", 0.4): 27.11701183946935,
+    ("conicity", 0.6): 22.104562814477184,
+}
+
+
 @pytest.mark.parametrize(
     "field, values",
     [
@@ -129,19 +143,22 @@ def test_vmap_equals_single_calls_and_no_retrace(default):
 )
 def test_parameter_range(field, values):
     # the range: each lane finds its fold or says there is none, in one
-    # vmapped call, without raising; a found fold lies above V_H with multiplier 1
+    # vmapped call, without raising. (V* may lie below V_H: above conicity 0.3256,
+    # and at high friction.)
     base = P.replace(kinetic_friction=800.0) if field == "static_friction" else P
     stacked = jw.stack_params([base.replace(**{field: v}) for v in values])
     cs = jax.vmap(lambda p: jw.critical_speed(p))(stacked)
     codes = np.asarray(cs.result._value)
-    ok = codes == SUCCESS._value
-    no_fold = codes == jw.CriticalSpeedResult.no_fold._value
-    assert np.all(ok | no_fold), codes
-    speed = np.asarray(cs.speed)
-    assert np.all(np.isnan(speed[~ok]))
-    assert np.all(speed[ok] > np.asarray(cs.hopf_speed)[ok])
-    mult = np.max(np.abs(np.asarray(cs.map_multipliers)[ok]), axis=-1)
+    assert np.all(codes == SUCCESS._value), codes
+    # a fold: the map's leading multiplier is 1 (Jacobian accuracy 1e-6)
+    mult = np.max(np.abs(np.asarray(cs.map_multipliers)), axis=-1)
     np.testing.assert_allclose(mult, 1.0, atol=1e-5)
+    for v, speed in zip(values, np.asarray(cs.speed)):
+        if (field, v) in HOST_FOLDS:
+            # both locate the fold to ~1e-8 m/s; 1e-7 leaves room for either
+            assert abs(speed - HOST_FOLDS[field, v]) < 1e-7, (field, v)
+    # the branch above the fold (the warm start) is a cycle at a higher speed
+    assert np.all(np.asarray(cs.approach_speed) > np.asarray(cs.speed))
 
 
 def test_bad_input():
@@ -168,7 +185,7 @@ def test_no_threads_in_the_package():
 
 def test_start_failure_is_a_code_not_an_exception():
     # from the stuck state there is no cycle to start from: a code, NaN
-    cs = jw.critical_speed(P, guess=jnp.zeros(4), hopf=False)
+    cs = jw.critical_speed(P, guess=jnp.zeros(4))
     assert cs.result == jw.CriticalSpeedResult.start_failed
     assert np.isnan(float(cs.speed))
 
