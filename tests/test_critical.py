@@ -122,7 +122,8 @@ def test_vmap_equals_single_calls_and_no_retrace(default):
 # The fold of the same branch located independently by the host pseudo-arclength
 # continuation (`continue_cycles` from a cycle at 1.125 V_H, fold = sign change of the
 # tangent's speed component, refined to 1e-7 in arclength): conicity from
-# docs/band_study.json, the others from the same procedure
+# docs/band_study.json, the others by the same procedure (static friction with
+# F_k = 800 N)
 HOST_FOLDS = {
     ("conicity", 0.03): 100.70509148929033,
     ("conicity", 0.05): 77.52975991709853,
@@ -130,6 +131,10 @@ HOST_FOLDS = {
     ("conicity", 0.1): 54.542883654499015,
     ("conicity", 0.4): 27.11701183946935,
     ("conicity", 0.6): 22.104562814477184,
+    ("static_friction", 800.0): 44.43355972331159,
+    ("static_friction", 2500.0): 44.17296186875914,
+    ("spring_stiffness", 0.5e6): 31.32097192766196,
+    ("spring_stiffness", 3e6): 79.08307385470142,
 }
 
 
