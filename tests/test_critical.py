@@ -97,28 +97,6 @@ def test_derivatives_against_central_differences(default):
     assert float(grad.speed) == 0.0
 
 
-def test_vmap_equals_single_calls_and_no_retrace(default):
-    conicities = [0.12, 0.2, 0.3]
-    stacked = jw.stack_params([P.replace(conicity=c) for c in conicities])
-    batch = jax.jit(jax.vmap(lambda p: jw.critical_speed(p)))(stacked)
-    assert batch.speed.shape == (3,)
-    for i, c in enumerate(conicities):
-        one = jw.critical_speed(P.replace(conicity=c))
-        assert one.result == SUCCESS
-        # the same loop, batched: equal to rounding in the event location
-        assert abs(float(batch.speed[i]) - float(one.speed)) < 1e-9
-        assert abs(float(batch.hopf_speed[i]) - float(one.hopf_speed)) < 1e-9
-    # the band widths (V* - V_H): 0.092 m/s at 0.12, 0.0057 at 0.30
-    width = np.asarray(batch.speed - batch.hopf_speed)
-    assert abs(width[0] - 0.092) < 1e-3 and abs(width[2] - 0.0057) < 1e-4
-    # new parameter values reuse the compiled search
-    from jaxwheel._critical import _critical_speed
-
-    size = _critical_speed._cached._cache_size()
-    jw.critical_speed(P.replace(static_friction=1300.0))
-    assert _critical_speed._cached._cache_size() == size
-
-
 # The fold of the same branch located independently by the host pseudo-arclength
 # continuation (`continue_cycles` from a cycle at 1.125 V_H, fold = sign change of the
 # tangent's speed component, refined to 1e-7 in arclength): conicity from
@@ -129,6 +107,8 @@ HOST_FOLDS = {
     ("conicity", 0.05): 77.52975991709853,
     ("conicity", 0.08): 61.063615686078656,
     ("conicity", 0.1): 54.542883654499015,
+    ("conicity", 0.12): None,
+    ("conicity", 0.3): None,
     ("conicity", 0.4): 27.11701183946935,
     ("conicity", 0.6): 22.104562814477184,
     ("static_friction", 800.0): 44.43355972331159,
@@ -138,32 +118,54 @@ HOST_FOLDS = {
 }
 
 
-@pytest.mark.parametrize(
-    "field, values",
-    [
-        ("conicity", [0.03, 0.05, 0.08, 0.1, 0.4, 0.6]),
-        ("static_friction", [800.0, 2500.0]),
-        ("spring_stiffness", [0.5e6, 3e6]),
-    ],
-)
-def test_parameter_range(field, values):
-    # the range: each lane finds its fold or says there is none, in one
-    # vmapped call, without raising. (V* may lie below V_H: above conicity 0.3256,
-    # and at high friction.)
+def _lane(field, value):
     base = P.replace(kinetic_friction=800.0) if field == "static_friction" else P
-    stacked = jw.stack_params([base.replace(**{field: v}) for v in values])
-    cs = jax.vmap(lambda p: jw.critical_speed(p))(stacked)
-    codes = np.asarray(cs.result._value)
+    return base.replace(**{field: value})
+
+
+@pytest.fixture(scope="module")
+def batch():
+    # the range (conicity 0.03-0.6, static friction 800-2500 N with
+    # F_k <= F_s, spring stiffness 0.5-3 MN/m) in one vmapped, jitted call
+    stacked = jw.stack_params([_lane(*key) for key in HOST_FOLDS])
+    return jax.jit(jax.vmap(jw.critical_speed))(stacked)
+
+
+def test_parameter_range(batch):
+    # every lane finds its fold, without raising (V* may lie below V_H: above
+    # conicity 0.3256, and at high friction)
+    codes = np.asarray(batch.result._value)
     assert np.all(codes == SUCCESS._value), codes
     # a fold: the map's leading multiplier is 1 (Jacobian accuracy 1e-6)
-    mult = np.max(np.abs(np.asarray(cs.map_multipliers)), axis=-1)
+    mult = np.max(np.abs(np.asarray(batch.map_multipliers)), axis=-1)
     np.testing.assert_allclose(mult, 1.0, atol=1e-5)
-    for v, speed in zip(values, np.asarray(cs.speed)):
-        if (field, v) in HOST_FOLDS:
+    for key, speed in zip(HOST_FOLDS, np.asarray(batch.speed)):
+        if HOST_FOLDS[key] is not None:
             # both locate the fold to ~1e-8 m/s; 1e-7 leaves room for either
-            assert abs(speed - HOST_FOLDS[field, v]) < 1e-7, (field, v)
+            assert abs(speed - HOST_FOLDS[key]) < 1e-7, key
     # the branch above the fold (the warm start) is a cycle at a higher speed
-    assert np.all(np.asarray(cs.approach_speed) > np.asarray(cs.speed))
+    assert np.all(np.asarray(batch.approach_speed) > np.asarray(batch.speed))
+
+
+def test_vmap_equals_single_calls_and_no_retrace(batch):
+    keys = list(HOST_FOLDS)
+    for key in (("conicity", 0.12), ("conicity", 0.3), ("static_friction", 2500.0)):
+        i = keys.index(key)
+        one = jw.critical_speed(_lane(*key))
+        assert one.result == SUCCESS
+        # the same loop, batched: equal to rounding in the event location
+        assert abs(float(batch.speed[i]) - float(one.speed)) < 1e-9
+        assert abs(float(batch.hopf_speed[i]) - float(one.hopf_speed)) < 1e-9
+    # the band widths (V* - V_H): 0.092 m/s at 0.12, 0.0057 at 0.30
+    width = np.asarray(batch.speed - batch.hopf_speed)
+    assert abs(width[keys.index(("conicity", 0.12))] - 0.092) < 1e-3
+    assert abs(width[keys.index(("conicity", 0.3))] - 0.0057) < 1e-4
+    # new parameter values reuse the compiled search
+    from jaxwheel._critical import _critical_speed
+
+    size = _critical_speed._cached._cache_size()
+    jw.critical_speed(P.replace(static_friction=1300.0))
+    assert _critical_speed._cached._cache_size() == size
 
 
 def test_bad_input():
