@@ -207,7 +207,7 @@ def test_floquet_multipliers_monodromy_and_half_map(orbit50, orbit55):
 def test_untrustworthy_multipliers_warn_and_no_retrace(orbit50):
     # the AUTO-style accuracy check: a tolerance below the achieved trivial-multiplier
     # error (~1e-7 at rtol 1e-10) warns; a new speed reuses the compiled integrator
-    from jaxwheel._periodic import _kernel
+    from jaxwheel._shooting import _kernel
 
     size = _kernel._cached._cache_size()
     with pytest.warns(UserWarning, match="not trustworthy"):
