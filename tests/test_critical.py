@@ -77,7 +77,8 @@ def test_derivatives_against_central_differences(default):
     grad = jax.grad(speed)(P)
     # README: dV*/dF_s = -1.566e-4 (m/s)/N
     assert abs(float(grad.static_friction) + 1.566e-4) < 5e-8
-    jac = jax.jacfwd(speed)(P)
+    # jacfwd through the tuning objective (value where successful, else 0)
+    jac = jax.jacfwd(jw.NonlinearCriticalSpeed(start=default))(P)
     # central differences with steps where truncation (~h^2) and the fold's
     # location error (~1e-10 m/s) are both below 1e-5 of the derivative
     for name, h in (

@@ -12,7 +12,6 @@ speed. One compiled integrator (per system) serves every wheelset test here.
 import json
 import pathlib
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -321,7 +320,9 @@ def test_neimark_sacker_against_brute_force(orbit55):
         assert (np.max(d[-5:]) < 0.1 * np.max(d[:5])) == (not grows)
 
 
-def test_critical_speed_and_its_gradient(critical):
+def test_critical_speed_is_the_continuation_fold(critical):
+    # the JAX critical speed (tests/test_critical.py: closed forms, derivatives,
+    # batches) at the fold the host continuation finds (the test above)
     assert 44.43 < float(critical.speed) < 44.46
     assert abs(float(critical.hopf_speed) - 44.37880) < 1e-4
     assert int(np.sum(np.asarray(critical.state) != 0)) == 3
@@ -329,27 +330,9 @@ def test_critical_speed_and_its_gradient(critical):
     assert float(critical.stick_time) > 0
     values = [float(critical.speed), float(critical.period)]
     assert np.all(np.isfinite(values)) and np.all(np.isfinite(critical.state))
-
-    def speed(fs):
-        params = P.replace(static_friction=fs)
-        return critical_speed(params, start=critical, hopf=False).speed
-
-    grad = float(jax.grad(speed)(1200.0))
-    h = 2.0
-    fd = (float(speed(1200.0 + h)) - float(speed(1200.0 - h))) / (2 * h)
-    assert np.isfinite(grad) and grad != 0
-    assert abs(grad - fd) < 1e-4 * abs(fd)
-
-    # the tuning objective (issue 7): jacfwd in K_s and conicity too
+    # the tuning objective is the same number
     objective = jw.NonlinearCriticalSpeed(start=critical)
-    jac = jax.jacfwd(objective)(P)
-    for name, h in (("spring_stiffness", 1e3), ("conicity", 1e-4)):
-        v = float(getattr(P, name))
-        fd = (
-            float(objective(P.replace(**{name: v + h})))
-            - float(objective(P.replace(**{name: v - h})))
-        ) / (2 * h)
-        assert float(getattr(jac, name)) == pytest.approx(fd, rel=1e-4), name
+    assert abs(float(objective(P)) - float(critical.speed)) < 1e-9
 
 
 def test_cli_critical_speed(capsys, critical):
