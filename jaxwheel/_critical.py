@@ -62,6 +62,7 @@ from ._system import AbstractFilippovSystem
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched
+_CORRECTOR_STEPS = 8  # Newton steps of a correction along the branch
 _START_FACTOR = 1.125  # default start: 1.125 V_H (50 m/s at the default parameters)
 _Z = np.array([0, 2, 3])
 
@@ -247,9 +248,19 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
     sol0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), sol_shape)
     h_min = -jnp.log(jnp.asarray(alg.min_ratio, dtype))
     h_max = -jnp.log(jnp.asarray(alg.max_ratio, dtype))
+    h_first = -jnp.log(jnp.asarray(alg.ratio, dtype))
 
     def cond(c: _Carry):
         return c.phase != _DONE
+
+    def step(b: _Branch, h, direction):
+        # the next amplitude: a step h in log a, and at most a 5 % change of the
+        # speed along the tangent (near a fast cycle the branch is steep in V(a))
+        a = b.u[0]
+        da = jnp.where(direction > 0, a * (1 - jnp.exp(-h)), a * (jnp.exp(h) - 1))
+        cap = 0.05 * jnp.abs(b.u[3]) / jnp.maximum(jnp.abs(b.g), 1e-300)
+        cap = cap * jnp.minimum(1.0, h / h_first)  # a failed step shortens both
+        return a - direction * jnp.minimum(da, cap)
 
     def predict(b: _Branch, a):
         return b.u + b.tangent * (a - b.u[0])
@@ -273,7 +284,10 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
         d = jnp.where(starting & ~warm, u_start[3], c.target)
         u0 = jnp.where(starting, u_start, c.predictor)
         u0 = jnp.where(starting, u0, u0.at[0].set(c.target))
-        sol = newton(u0, con, d, params, where, k, sh, c.phase != _DONE)
+        # a correction along the branch that needs more than a few Newton steps
+        # means too long a step: fail fast and shorten it
+        limit = jnp.where(starting, sh.max_iterations, _CORRECTOR_STEPS)
+        sol = newton(u0, con, d, params, where, k, sh, c.phase != _DONE, limit)
         ok = sol.result == 0
         t, g = _tangent(sol)
         ok = ok & jnp.isfinite(g)
@@ -282,7 +296,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
 
         def on_start(c):
             direction = jnp.where(g > 0, 1.0, -1.0).astype(dtype)
-            target = here.u[0] * jnp.exp(-direction * c.log_step)
+            target = step(here, c.log_step, direction)
             c = eqx.tree_at(
                 lambda c: (
                     c.phase,
@@ -336,7 +350,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
             def advance(c):
                 grow = jnp.where(sol.steps <= 3, 1.5, 1.0)
                 h = jnp.minimum(c.log_step * grow, h_max)
-                target = here.u[0] * jnp.exp(-c.direction * h)
+                target = step(here, h, c.direction)
                 small = target < alg.min_amplitude * c.start_amplitude
                 c = eqx.tree_at(
                     lambda c: (
@@ -360,18 +374,18 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
                     c,
                 )
 
+            # both in one step: the crossing first (its location then tells on
+            # which side of it the fold lies)
             return jax.lax.cond(
-                fold,
-                lambda c: bracket(c, _FOLD),
-                lambda c: jax.lax.cond(
-                    cross, lambda c: bracket(c, _CROSSING), advance, c
-                ),
+                cross,
+                lambda c: bracket(c, _CROSSING),
+                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), advance, c),
                 c,
             )
 
         def shrink(c):
             h = 0.5 * c.log_step
-            target = c.last.u[0] * jnp.exp(-c.direction * h)
+            target = step(c.last, h, c.direction)
             c = eqx.tree_at(
                 lambda c: (c.log_step, c.target, c.predictor),
                 c,
@@ -425,26 +439,36 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
 
             def found_crossing(c):
                 point = jnp.concatenate([here.u[3:], here.u[:3]])
-                # resume the continuation from the crossing-sliding point
-                return eqx.tree_at(
-                    lambda c: (
-                        c.crossing,
-                        c.crossing_done,
-                        c.phase,
-                        c.last,
-                        c.target,
-                        c.predictor,
-                    ),
+                c = eqx.tree_at(
+                    lambda c: (c.crossing, c.crossing_done),
                     c,
-                    (
-                        point,
-                        jnp.asarray(True),
-                        _i32(_CONTINUE),
-                        here,
-                        here.u[0] * jnp.exp(-c.direction * c.log_step),
-                        predict(here, here.u[0] * jnp.exp(-c.direction * c.log_step)),
-                    ),
+                    (point, jnp.asarray(True)),
                 )
+
+                def resume(c):
+                    # the fold is still ahead: continue from the crossing point
+                    target = step(here, c.log_step, c.direction)
+                    return eqx.tree_at(
+                        lambda c: (c.phase, c.last, c.target, c.predictor),
+                        c,
+                        (_i32(_CONTINUE), here, target, predict(here, target)),
+                    )
+
+                def fold_between(c):
+                    # the step crossed both: the fold lies between the point
+                    # before it and the crossing point
+                    c = eqx.tree_at(
+                        lambda c: (c.phase, c.lo, c.hi, c.stuck, c.locate_steps),
+                        c,
+                        (_i32(_FOLD), here, c.last, _i32(0), _i32(0)),
+                    )
+                    a = secant(c.lo, c.hi, _value_of(_FOLD))
+                    return eqx.tree_at(
+                        lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
+                    )
+
+                passed = jnp.sign(here.g) != jnp.sign(c.last.g)
+                return jax.lax.cond(passed, fold_between, resume, c)
 
             done = ok & (converged | (value == 0))
             c = jax.lax.cond(

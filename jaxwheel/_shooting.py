@@ -460,11 +460,14 @@ def _direction(ev: CycleEval, u, c, d, sh: Shooting):
 
 
 def newton(
-    u0, c, d, params, where, k: int, sh: Shooting, active=True
+    u0, c, d, params, where, k: int, sh: Shooting, active=True, max_iterations=None
 ) -> NewtonSolution:
     r"""Damped Newton on $\{F(u) = 0,\ c\cdot u = d\}$ from `u0` (module docstring).
     Traceable: `u0`, `c`, `d` and `params` may be batched or traced; a lane that is
-    not `active` returns at once (result `newton_failed`)."""
+    not `active` returns at once (result `newton_failed`). `max_iterations` (traced
+    allowed) overrides `sh.max_iterations`."""
+    if max_iterations is None:
+        max_iterations = sh.max_iterations
     u0 = jnp.asarray(u0, dtype=float)
     c = jnp.asarray(c, dtype=u0.dtype)
     d = jnp.asarray(d, dtype=u0.dtype)
@@ -499,7 +502,7 @@ def newton(
                 first & ~ev_t.ok,
                 no_flow,
                 jnp.where(
-                    (new_lam < 2.0**-_MAX_HALVINGS) | (new_steps >= sh.max_iterations),
+                    (new_lam < 2.0**-_MAX_HALVINGS) | (new_steps >= max_iterations),
                     failed,
                     running,
                 ),
