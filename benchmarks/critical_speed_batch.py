@@ -27,7 +27,11 @@ compilation cache off (so that the compile times are compile times); both wall a
 process CPU time are recorded (the CPU time is the steadier on a shared machine).
 
 Run: `python benchmarks/critical_speed_batch.py [--num 64] [--quick]`; writes
-`benchmarks/results/critical_speed_batch_<N>.json`.
+`benchmarks/results/critical_speed_batch_<N>.json`. `--no-vmap` runs the loop only
+(its per-lane evaluations say what the vmapped call will cost), `--no-loop` the
+vmapped call only (e.g. one chunk of conicities, with `--lo`/`--hi`). The 64-lane
+vmapped call takes more than 30 min of CPU on the 2-core development VM
+(benchmarks/README.md).
 """
 
 import os
@@ -103,13 +107,21 @@ def run_vmapped(params):
     }
 
 
-def run_loop(plist):
+def run_loop(plist, verbose=False):
     lanes, times = [], []
-    for p in plist:
+    for i, p in enumerate(plist):
         with Clock() as t:
             cs = jax.block_until_ready(jw.critical_speed(p))
         lanes.append(_fields(cs))
         times.append(t.as_dict())
+        if verbose:
+            f = lanes[-1]
+            print(
+                f"| {i} | {float(p.conicity):.4f} | {f['speed']:.6f} | "
+                f"{f['evaluations']} | {f['num_points']} | {t.wall:.2f} | "
+                f"{t.cpu:.2f} | {CODES[f['result']]} |",
+                flush=True,
+            )
     # lane 0 again: its run time without the compile
     with Clock() as again:
         cs0 = jax.block_until_ready(jw.critical_speed(plist[0]))
@@ -137,6 +149,12 @@ def main():
         action="store_true",
         help="the vmapped call only (e.g. one chunk of a sorted batch)",
     )
+    ap.add_argument(
+        "--no-vmap",
+        action="store_true",
+        help="the loop of single calls only (its per-lane evaluations tell what the "
+        "vmapped call will cost: N x max)",
+    )
     args = ap.parse_args()
     num = 8 if args.quick else args.num
     if num < 1:
@@ -144,7 +162,8 @@ def main():
     name = f"critical_speed_batch_{num}"
     if (args.lo, args.hi) != (0.03, 0.6):
         name += f"_{args.lo:g}-{args.hi:g}"
-    out_path = args.out or RESULTS / f"{name}{'_vmapped' if args.no_loop else ''}.json"
+    suffix = "_vmapped" if args.no_loop else "_loop" if args.no_vmap else ""
+    out_path = args.out or RESULTS / f"{name}{suffix}.json"
 
     load_start = os.getloadavg()
     started = datetime.datetime.now().isoformat(timespec="seconds")
@@ -153,6 +172,39 @@ def main():
     plist = [jw.WheelsetParams(conicity=float(c)) for c in conicities]
     stacked = jw.stack_params(plist)
 
+    if args.no_vmap:
+        lp, lp_times, again, repeat = run_loop(plist, verbose=True)
+        load_end = os.getloadavg()
+        evals = lp["evaluations"]
+        loop_run = {
+            key: again[key] + sum(t[key] for t in lp_times[1:])
+            for key in ("wall_s", "cpu_s")
+        }
+        print(
+            f"loop: first call {lp_times[0]['wall_s']:.1f} s, lane 0 again "
+            f"{again['wall_s']:.2f} s, run all lanes {loop_run['wall_s']:.1f} s wall "
+            f"{loop_run['cpu_s']:.1f} s CPU\nevaluations: sum {int(evals.sum())}, max "
+            f"{int(evals.max())} (conicity {conicities[evals.argmax()]:.4f}), N x max "
+            f"= {num * int(evals.max())}, sum / (N x max) = "
+            f"{evals.sum() / (num * evals.max()):.3f}; successful "
+            f"{int((lp['result'] == 0).sum())}/{num}\nload average end {load_end}"
+        )
+        record = {
+            "benchmark": "critical_speed_batch (loop only)",
+            "date": started,
+            "num": num,
+            "conicities": conicities.tolist(),
+            "machine": _machine(load_start, load_start, load_end),
+            "loop": {
+                "first_call": lp_times[0],
+                "lane0_again": again,
+                "run_all_lanes": loop_run,
+                "per_lane": lp_times,
+                **{k: v.tolist() for k, v in lp.items()},
+            },
+        }
+        _write(out_path, record)
+        return
     vm, vm_times = run_vmapped(stacked)
     load_mid = os.getloadavg()
     print(
