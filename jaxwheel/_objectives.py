@@ -33,8 +33,8 @@ class AbstractObjective(eqx.Module):
     `jax.jacfwd`; `objective.evaluate(params)` returns `(value, differentiable)`,
     where `differentiable` is False where the derivative does not exist (a fold of the
     cycle, a crossing-sliding or grazing event, a failed solve). A subclass sets the
-    class variables `name` and `unit` (and `jittable = False` if it cannot run under
-    `jax.jit`/`jax.vmap`) and implements `evaluate`.
+    class variables `name` and `unit` and implements `evaluate`, which must run under
+    `jax.jit` and `jax.vmap` (as every built-in objective does).
 
     **Example:**
 
@@ -52,7 +52,6 @@ class AbstractObjective(eqx.Module):
 
     name: ClassVar[str]
     unit: ClassVar[str]
-    jittable: ClassVar[bool] = True
 
     @abc.abstractmethod
     def evaluate(
