@@ -41,9 +41,9 @@ multipliers are updated, $\lambda_j \leftarrow \max(0, \lambda_j - \rho c_j)$, a
 $\omega, \eta$ tightened, else $\rho$ grows tenfold. Converged when
 $\lVert\tilde g_L\rVert \le \texttt{gtol}$ and $v \le \texttt{ctol}$: the KKT
 conditions, with multipliers $\tilde\lambda_j = \max(0, \lambda_j - \rho c_j)$,
-$\nabla f = \sum_j \tilde\lambda_j \nabla c_j$ on the free set. The derivatives of $f$ and
-of every $c_j$ come from one `jax.jacfwd` per evaluated point, so the Lagrangian and its
-gradient for new multipliers cost no evaluation.
+$\nabla f = \sum_j \tilde\lambda_j \nabla c_j$ on the free set. The derivatives of $f$
+and of every $c_j$ come from one `jax.jacfwd` per evaluated point, so the Lagrangian
+and its gradient for new multipliers cost no evaluation.
 
 References: D. P. Bertsekas, *Projected Newton methods for optimization problems with
 simple constraints*, SIAM J. Control Optim. 20 (1982); A. R. Conn, N. I. M. Gould,
@@ -77,8 +77,7 @@ REASONS = {
     NO_PROGRESS: "no progress (the line search found no decrease)",
     NOT_DIFFERENTIABLE: "non-differentiable point (the objective's derivative does "
     "not exist, or its solve failed, at every trial point)",
-    FAILED_START: "the objective failed at the start (non-finite, or its solve "
-    "failed)",
+    FAILED_START: "the objective failed at the start (non-finite, or its solve failed)",
 }
 
 _SIGMA = 1e-4  # Armijo constant
@@ -109,6 +108,8 @@ class State(eqx.Module):
     c: Float[Array, " m"]
     jc: Float[Array, "m n"]
     ok: Bool[Array, ""]
+    evaluated: Bool[Array, ""]  # f, gf, c, jc, aux hold the values at x
+    aux: object  # what `fun` returns besides, at x
     hessian: Float[Array, "n n"]
     fresh: Bool[Array, ""]  # the BFGS matrix is the identity (scale before update)
     lam: Float[Array, " m"]
@@ -124,15 +125,13 @@ def _evaluate(fun, x):
     """f, its gradient, c, its Jacobian and the flag, by one jacfwd."""
 
     def stacked(xx):
-        f, c, ok = fun(xx)
-        return jnp.concatenate([jnp.reshape(f, (1,)), jnp.reshape(c, (-1,))]), (
-            jnp.concatenate([jnp.reshape(f, (1,)), jnp.reshape(c, (-1,))]),
-            ok,
-        )
+        f, c, ok, aux = fun(xx)
+        vals = jnp.concatenate([jnp.reshape(f, (1,)), jnp.reshape(c, (-1,))])
+        return vals, (vals, ok, aux)
 
-    jac, (vals, ok) = jax.jacfwd(stacked, has_aux=True)(x)
+    jac, (vals, ok, aux) = jax.jacfwd(stacked, has_aux=True)(x)
     finite = jnp.all(jnp.isfinite(vals)) & jnp.all(jnp.isfinite(jac))
-    return vals[0], jac[0], vals[1:], jac[1:], ok & finite
+    return vals[0], jac[0], vals[1:], jac[1:], ok & finite, aux
 
 
 def lagrangian(f, gf, c, jc, lam, rho, equality):
@@ -184,12 +183,14 @@ def _converged(state, lower, upper, equality, options):
 def minimize_init(
     fun: Callable, x0: Float[Array, " n"], lower, upper, equality, options: Options
 ) -> State:
-    """The state at `x0` (projected on the box): one evaluation.
+    """The state at `x0` (projected on the box), not yet evaluated: the first
+    [`minimize_step`][] evaluates it (one compiled evaluation serves both).
 
     **Arguments:**
 
-    - `fun`: `fun(x) -> (f, c, ok)`, the scaled objective, the scaled constraint values
-        (`c >= 0` feasible, `c == 0` where `equality`) and whether the derivatives exist.
+    - `fun`: `fun(x) -> (f, c, ok, aux)`, the scaled objective, the scaled constraint
+        values (`c >= 0` feasible, `c == 0` where `equality`), whether the derivatives
+        exist, and arrays to keep (`State.aux`, e.g. the unscaled values).
     - `x0`: the start; `lower`, `upper`: the box (may be infinite).
     - `equality`: a bool per constraint; `options`: an [`Options`][].
 
@@ -197,15 +198,24 @@ def minimize_init(
     """
     x0 = jnp.clip(x0, lower, upper)
     n, m = x0.shape[0], equality.shape[0]
-    f, gf, c, jc, ok = _evaluate(fun, x0)
+    aux = jax.tree.map(
+        lambda s: (
+            jnp.full(s.shape, jnp.nan, s.dtype)
+            if jnp.issubdtype(s.dtype, jnp.inexact)
+            else jnp.zeros(s.shape, s.dtype)
+        ),
+        jax.eval_shape(lambda: fun(x0)[3]),
+    )
     rho = jnp.asarray(_RHO0, x0.dtype)
     state = State(
         x=x0,
-        f=f,
-        gf=gf,
-        c=c,
-        jc=jc,
-        ok=ok,
+        f=jnp.asarray(jnp.inf, x0.dtype),
+        gf=jnp.zeros(n, x0.dtype),
+        c=jnp.zeros(m, x0.dtype),
+        jc=jnp.zeros((m, n), x0.dtype),
+        ok=jnp.asarray(False),
+        evaluated=jnp.asarray(False),
+        aux=aux,
         hessian=jnp.eye(n, dtype=x0.dtype),
         fresh=jnp.asarray(True),
         lam=jnp.zeros(m, x0.dtype),
@@ -214,14 +224,15 @@ def minimize_init(
         eta=jnp.maximum(1.0 / rho**0.1, options.ctol),
         status=jnp.asarray(RUNNING),
         steps=jnp.asarray(0),
-        evaluations=jnp.asarray(1),
+        evaluations=jnp.asarray(0),
     )
-    status = jnp.where(
-        ~ok,
-        FAILED_START,
-        jnp.where(_converged(state, lower, upper, equality, options), CONVERGED, 0),
-    )
-    return eqx.tree_at(lambda s: s.status, state, status)
+    return _canonical(state)
+
+
+def _canonical(state):
+    # strong dtypes throughout, so that init's state and a step's have one signature
+    # (a weakly typed leaf would compile the step twice)
+    return jax.tree.map(lambda a: jnp.asarray(a, dtype=jnp.result_type(a)), state)
 
 
 def _multiplier_update(state, lower, upper, equality, options):
@@ -230,7 +241,7 @@ def _multiplier_update(state, lower, upper, equality, options):
     # Lagrangian's curvature grows with rho)
     if equality.shape[0] == 0:
         return state
-    inner = _pg_norm(state, lower, upper, equality) <= state.omega
+    inner = state.evaluated & (_pg_norm(state, lower, upper, equality) <= state.omega)
     viol = violation(state.c, state.lam, state.rho, equality)
     good = viol <= state.eta
     _, _, shifted = lagrangian(
@@ -302,6 +313,7 @@ def minimize_step(
     **Returns:** the next [`State`][].
     """
     start = state
+    first = ~state.evaluated  # the first call evaluates the start only
     state = _multiplier_update(state, lower, upper, equality, options)
     lam, rho = state.lam, state.rho
     value, grad = _l_and_grad(state, equality)
@@ -310,9 +322,9 @@ def minimize_step(
     d_sd = _cap(-grad, x, lower, upper, options)
 
     def trial_value(xt):
-        f, gf, c, jc, ok = _evaluate(fun, xt)
+        f, gf, c, jc, ok, aux = _evaluate(fun, xt)
         lt, _, _ = lagrangian(f, gf, c, jc, lam, rho, equality)
-        return lt, (f, gf, c, jc, ok)
+        return lt, (f, gf, c, jc, ok, aux)
 
     zeros = jax.eval_shape(lambda: _evaluate(fun, x))
     empty = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), zeros)
@@ -324,18 +336,18 @@ def minimize_step(
     def body(carry):
         alpha, mode, trials, accepted, xt, evals, aux, nondiff = carry
         d = jnp.where(mode == 0, d_qn, d_sd)
-        xt = jnp.clip(x + alpha * d, lower, upper)
+        xt = jnp.where(first, x, jnp.clip(x + alpha * d, lower, upper))
         decrease = grad @ (xt - x)
         lt, aux = trial_value(xt)
         ok = aux[4] & jnp.isfinite(lt)
-        good = ok & (decrease < 0) & (lt <= value + _SIGMA * decrease)
+        good = ok & (first | ((decrease < 0) & (lt <= value + _SIGMA * decrease)))
         nondiff = nondiff | (jnp.isfinite(lt) & ~aux[4])
         # a direction whose projected path does not descend at once is abandoned
         give_up = (trials + 1 >= _TRIALS) | (decrease >= 0)
-        next_mode = jnp.where(good, mode, jnp.where(give_up, mode + 1, mode))
-        next_alpha = jnp.where(
-            good, alpha, jnp.where(give_up, 1.0, alpha * _SHRINK)
+        next_mode = jnp.where(
+            good, mode, jnp.where(first, 2, jnp.where(give_up, mode + 1, mode))
         )
+        next_alpha = jnp.where(good, alpha, jnp.where(give_up, 1.0, alpha * _SHRINK))
         next_trials = jnp.where(give_up & ~good, 0, trials + 1)
         return (
             next_alpha,
@@ -358,14 +370,12 @@ def minimize_step(
         empty,
         jnp.asarray(False),
     )
-    _, mode, _, accepted, xt, evals, aux, nondiff = jax.lax.while_loop(
-        cond, body, init
-    )
-    f, gf, c, jc, ok = aux
+    _, mode, _, accepted, xt, evals, aux, nondiff = jax.lax.while_loop(cond, body, init)
+    f, gf, c, jc, ok, fun_aux = aux
     new = eqx.tree_at(
-        lambda s: (s.x, s.f, s.gf, s.c, s.jc, s.ok),
+        lambda s: (s.x, s.f, s.gf, s.c, s.jc, s.ok, s.evaluated, s.aux),
         state,
-        (xt, f, gf, c, jc, ok),
+        (xt, f, gf, c, jc, ok, jnp.asarray(True), fun_aux),
     )
     _, grad_new = _l_and_grad(new, equality)
     # Powell's damped BFGS update of the Hessian approximation
@@ -384,6 +394,7 @@ def minimize_step(
     r = theta * y + (1.0 - theta) * bs
     sr = s @ r
     update = (sbs > 1e-300) & (sr > 1e-300) & jnp.all(jnp.isfinite(r))
+    update = update & ~first
     hessian = jnp.where(
         update,
         hessian
@@ -395,13 +406,15 @@ def minimize_step(
         lambda s: (s.hessian, s.fresh, s.steps, s.evaluations),
         new,
         (
-            hessian,
-            jnp.asarray(False),
-            state.steps + 1,
+            jnp.where(first, state.hessian, hessian),
+            first,
+            state.steps + jnp.where(first, 0, 1),
             state.evaluations + evals,
         ),
     )
-    failed = jnp.where(nondiff, NOT_DIFFERENTIABLE, NO_PROGRESS)
+    failed = jnp.where(
+        first, FAILED_START, jnp.where(nondiff, NOT_DIFFERENTIABLE, NO_PROGRESS)
+    )
     status = jnp.where(
         accepted,
         jnp.where(_converged(new, lower, upper, equality, options), CONVERGED, 0),
@@ -419,4 +432,4 @@ def minimize_step(
     )
     new = eqx.tree_at(lambda s: s.status, new, jnp.asarray(status))
     running = start.status == RUNNING
-    return jax.tree.map(lambda a, b: jnp.where(running, a, b), new, start)
+    return _canonical(jax.tree.map(lambda a, b: jnp.where(running, a, b), new, start))

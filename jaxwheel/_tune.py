@@ -299,7 +299,7 @@ class _Problem(eqx.Module):
             g[jnp.asarray(self.row_of, int)] if self.row_of else jnp.zeros(0, f.dtype)
         )
         c = self.row_sign * (rows - self.row_bound) / self.row_scale
-        return f, c, ok
+        return f, c, ok, (value, g)
 
 
 @eqx.filter_jit
@@ -314,11 +314,6 @@ def _step_batch(problem, state, lower, upper, equality, options):
     return jax.vmap(
         lambda s: opt.minimize_step(problem, s, lower, upper, equality, options)
     )(state)
-
-
-@eqx.filter_jit
-def _raw_batch(problem, x):
-    return jax.vmap(problem.raw)(x)
 
 
 @eqx.filter_jit
@@ -581,43 +576,60 @@ def tune(
             has_target=target is not None,
         )
 
-    # the sizes: the objective and the constraint functions at the first start
-    probe = make(1.0, [], 0.0 if target is None else target)
-    v0, g0, _ = _raw_batch(probe, jnp.asarray(x0[:1]))
-    v0, g0 = float(v0[0]), np.asarray(g0[0])
+    if target is not None and len(free) == 1 and not constraints:
+        problem = make(max(abs(target), 1.0), [], target)
+        return _target_1d(
+            problem,
+            x0,
+            xlo,
+            xhi,
+            target,
+            target_rtol * max(abs(target), 1.0),
+            max_steps,
+            progress,
+        )
+    options = opt.Options(gtol=float(gtol), ctol=float(ctol))
+    rows = _rows(constraints, np.ones(len(constraints)))
+    equality = jnp.asarray([r[4] for r in rows], bool)
+    args = (jnp.asarray(xlo), jnp.asarray(xhi), equality, options)
+
+    def evaluated_start(problem):
+        # the first step evaluates the start (the step's compiled evaluation)
+        state = _init_batch(problem, jnp.asarray(x0), *args)
+        return _step_batch(problem, state, *args)
+
+    # the bar's first step includes the compilation, timed apart
+    bar = _Progress(max_steps, progress)
+    # the sizes: the objective and the constraint functions at the first start, from
+    # an unscaled problem of the same structure (no new compilation)
+    probe = evaluated_start(
+        make(1.0, [(r[0], r[1], r[2], 1.0, r[4]) for r in rows], 0.0)
+    )
+    v0, g0 = float(probe.aux[0][0]), np.asarray(probe.aux[1][0])
     if target is None:
         fscale = abs(v0) if math.isfinite(v0) and v0 != 0 else 1.0
     else:
         fscale = max(abs(target), 1.0)
     rows = _rows(constraints, g0)
     problem = make(fscale, rows, 0.0 if target is None else target)
-    equality = jnp.asarray([r[4] for r in rows], bool)
-    if target is not None and len(free) == 1 and not constraints:
-        return _target_1d(
-            problem, x0, xlo, xhi, target, target_rtol * fscale, max_steps, progress
-        )
-    options = opt.Options(gtol=float(gtol), ctol=float(ctol))
-    args = (jnp.asarray(xlo), jnp.asarray(xhi), equality, options)
-    state = _init_batch(problem, jnp.asarray(x0), *args)
+    state = evaluated_start(problem)
     nstart = points.shape[0]
 
     def unscaled(x):
         return offset + scale * np.asarray(x)
 
     def objective_value(st):
-        if target is not None:  # the least squares hold (J - target)^2 only
-            return np.asarray(_raw_batch(problem, st.x)[0])
-        return problem.sign * np.asarray(st.f) * fscale
+        return np.asarray(st.aux[0])
+
+    eq_np = np.asarray(equality)
 
     def pg(st):
-        _, grad, _ = jax.vmap(opt.lagrangian, in_axes=(0, 0, 0, 0, 0, 0, None))(
-            st.f, st.gf, st.c, st.jc, st.lam, st.rho, equality
-        )
-        return np.max(
-            np.abs(np.asarray(st.x) - np.clip(np.asarray(st.x - grad), xlo, xhi)),
-            axis=1,
-            initial=0.0,
-        )
+        # the Lagrangian's projected gradient per start (module _optimize), in numpy
+        lam, rho, c = np.asarray(st.lam), np.asarray(st.rho)[:, None], np.asarray(st.c)
+        shifted = np.where(eq_np, lam - rho * c, np.maximum(lam - rho * c, 0.0))
+        grad = np.asarray(st.gf) - np.einsum("sm,smn->sn", shifted, np.asarray(st.jc))
+        x = np.asarray(st.x)
+        return np.max(np.abs(np.clip(x - grad, xlo, xhi) - x), axis=1, initial=0.0)
 
     tol_target = target_rtol * fscale
 
@@ -632,11 +644,12 @@ def tune(
     grads = [pg(state)]
     status = np.asarray(state.status).copy()
     status[(status == opt.RUNNING) & target_done(values0)] = opt.CONVERGED
-    bar = _Progress(max_steps, progress)
     for _ in range(max_steps):
         if np.all(status != opt.RUNNING):
             break
-        state = eqx.tree_at(lambda s: s.status, state, jnp.asarray(status))
+        state = eqx.tree_at(
+            lambda s: s.status, state, jnp.asarray(status, state.status.dtype)
+        )
         state = _step_batch(problem, state, *args)
         new_status = np.asarray(state.status)
         running = status == opt.RUNNING
@@ -646,9 +659,10 @@ def tune(
         grads.append(np.where(running, g, np.nan))
         status = np.where(running, new_status, status)
         status[running & (status == opt.RUNNING) & target_done(v)] = opt.CONVERGED
+        best_now = np.where(running & np.isfinite(v), problem.sign * v, np.inf)
         bar.update(
-            value=float(np.nanmin(problem.sign * v) * problem.sign),
-            pg=float(np.nanmax(np.where(running, g, np.nan))),
+            value=float(problem.sign * np.min(best_now)),
+            pg=float(np.max(np.where(running, g, 0.0))),
         )
     bar.close()
     status = np.where(status == opt.RUNNING, opt.STEP_LIMIT, status)
@@ -666,12 +680,13 @@ def tune(
                     "target not attained (a least-squares minimum within the bounds, "
                     f"objective {final[i]:.10g})"
                 )
-    raw_v, raw_g, raw_ok = _raw_batch(problem, state.x)
-    raw_g = np.asarray(raw_g)
-    viol = np.asarray(
-        jax.vmap(opt.violation, in_axes=(0, 0, 0, None))(
-            state.c, state.lam, state.rho, equality
-        )
+    raw_g, raw_ok = np.asarray(state.aux[1]), np.asarray(state.ok)
+    c_all, lam_all = np.asarray(state.c), np.asarray(state.lam)
+    rho_all = np.asarray(state.rho)[:, None]
+    viol = np.max(
+        np.where(eq_np, np.abs(c_all), np.abs(np.minimum(c_all, lam_all / rho_all))),
+        axis=1,
+        initial=0.0,
     )
     feasible = viol <= max(100 * ctol, 1e-6)
     if target is not None:
@@ -688,21 +703,16 @@ def tune(
             active.append((n, "lower"))
         elif xb[i] >= xhi[i]:
             active.append((n, "upper"))
-    _, _, shifted = opt.lagrangian(
-        state.f[best],
-        state.gf[best],
-        state.c[best],
-        state.jc[best],
-        state.lam[best],
-        state.rho[best],
-        equality,
+    lam, rho, cvec = (
+        np.asarray(state.lam[best]),
+        float(state.rho[best]),
+        np.asarray(state.c[best]),
     )
-    shifted = np.asarray(shifted)
+    shifted = np.where(eq_np, lam - rho * cvec, np.maximum(lam - rho * cvec, 0.0))
     ncon = len(constraints)
     cval = raw_g[best] if ncon else np.zeros(0)
     cact = np.zeros(ncon, bool)
     cmul = np.zeros(ncon)
-    cvec = np.asarray(state.c[best])
     for k, (j, _, sgn, rscale, eq) in enumerate(rows):
         on = eq or abs(cvec[k]) <= max(100 * ctol, 1e-6) or shifted[k] > 0
         cact[j] |= bool(on)
@@ -738,7 +748,7 @@ def tune(
         best_start=jnp.asarray(best),
         num_steps=jnp.asarray(state.steps),
         num_evaluations=jnp.asarray(state.evaluations),
-        differentiable=jnp.asarray(raw_ok)[best],
+        differentiable=jnp.asarray(raw_ok[best]),
     )
     _warn_unconverged(result)
     return result
