@@ -167,7 +167,11 @@ from ._system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
 )
-from ._tune import tune as tune, TuneResult as TuneResult  # noqa: E402
+from ._tune import (  # noqa: E402
+    Constraint as Constraint,
+    tune as tune,
+    TuneResult as TuneResult,
+)
 
 
 __version__ = "0.1.0"

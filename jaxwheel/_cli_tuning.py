@@ -94,39 +94,141 @@ def _parse_bounds(items, free) -> dict:
     return bounds
 
 
+_OPERATORS = (">=", "<=", "==")
+
+
+def _parse_constraints(items):
+    """`--constraint NAME>=VALUE` (or `<=`, `==`): NAME an objective (`critical`,
+    `hopf`, ...), a field, or a difference of two fields (`static_friction-
+    kinetic_friction`)."""
+    from ._objectives import objective_by_name
+    from ._params import field_names
+    from ._tune import Constraint
+
+    out = []
+    for item in items or []:
+        for op in _OPERATORS:
+            name, sep, value = item.partition(op)
+            if sep:
+                break
+        else:
+            raise CommandError(
+                f"--constraint expects NAME>=VALUE, NAME<=VALUE or NAME==VALUE, got "
+                f"{item!r}."
+            )
+        name = name.strip()
+        try:
+            bound = float(value)
+        except ValueError:
+            raise CommandError(
+                f"--constraint expects a number after {op}, got {item!r}."
+            ) from None
+        if not math.isfinite(bound):
+            raise CommandError(f"--constraint needs a finite bound, got {item!r}.")
+        fields = field_names()
+        if name in _OBJECTIVES:
+            function = objective_by_name(name)
+        elif name in fields:
+            function = _field(name)
+        elif "-" in name and all(f.strip() in fields for f in name.split("-", 1)):
+            a, b = (f.strip() for f in name.split("-", 1))
+            function = _difference(a, b)
+        else:
+            raise CommandError(
+                f"--constraint: {name!r} is neither an objective {_OBJECTIVES} nor a "
+                "WheelsetParams field (or FIELD-FIELD)."
+            )
+        lower = bound if op in (">=", "==") else None
+        upper = bound if op in ("<=", "==") else None
+        out.append(Constraint(function, lower=lower, upper=upper, name=name))
+    return out
+
+
+def _field(name):
+    def value(p):
+        return getattr(p, name)
+
+    return value
+
+
+def _difference(a, b):
+    def value(p):
+        return getattr(p, a) - getattr(p, b)
+
+    return value
+
+
 def _run_tune(args) -> int:
     from ._tune import tune
 
     objective, params = _objective(args)
     free = tuple(args.free)
     bounds = _parse_bounds(args.bounds, free)
+    constraints = _parse_constraints(args.constraint)
     maximize = args.maximize
+    if args.target is not None:
+        if maximize is not None:
+            raise CommandError("--target excludes --maximize and --minimize.")
+        if not math.isfinite(args.target):
+            raise CommandError(f"--target must be finite, got {args.target}.")
+        maximize = False
     if maximize is None:
         maximize = args.objective in _MAXIMISED
+    import warnings
+
     try:
-        res = tune(
-            objective,
-            params,
-            free,
-            bounds=bounds,
-            maximize=maximize,
-            static_at_least_kinetic=args.static_at_least_kinetic,
-            max_steps=args.max_steps,
-            progress=not args.json,
-        )
+        with warnings.catch_warnings():
+            # the text output says it (the JSON has "converged" and "reason")
+            warnings.simplefilter("ignore", UserWarning)
+            res = tune(
+                objective,
+                params,
+                free,
+                bounds=bounds,
+                maximize=maximize,
+                target=args.target,
+                constraints=constraints,
+                static_at_least_kinetic=args.static_at_least_kinetic,
+                max_steps=args.max_steps,
+                progress=not args.json,
+            )
     except RuntimeError as e:
         return _fail("tune", str(e))
     payload = {"objective": args.objective, **res.as_dict()}
     if args.json:
         print(json.dumps(payload))
         return 0
-    what = "maximise" if maximize else "minimise"
-    print(f"tune: {what} {args.objective} over {', '.join(free)}")
+    if args.target is not None:
+        what = f"solve {args.objective} = {args.target:g}"
+    else:
+        what = ("maximise" if maximize else "minimise") + f" {args.objective}"
+    print(f"tune: {what} over {', '.join(free)}")
+    best = int(res.best_start)
     print(f"  before  {float(res.initial_value):.8g}")
-    print(f"  after   {float(res.value):.8g}  ({int(res.num_steps)} BFGS steps)")
+    print(f"  after   {float(res.value):.8g}  ({int(res.num_steps[best])} steps)")
+    active = dict(res.active_bounds)
     for name, value in zip(free, np.asarray(res.optimum)):
         lo, hi = bounds.get(name, (0.0, math.inf))
-        print(f"  {name:<24} {value:.8g}   bounds [{lo:g}, {hi:g}]")
+        on = f"  (on its {active[name]} bound)" if name in active else ""
+        print(f"  {name:<24} {value:.8g}   bounds [{lo:g}, {hi:g}]{on}")
+    for name, value, act, mul in zip(
+        res.constraint_names,
+        np.asarray(res.constraint_values),
+        np.asarray(res.constraint_active),
+        np.asarray(res.constraint_multipliers),
+    ):
+        state = f"active, multiplier {mul:.6g}" if act else "inactive"
+        print(f"  constraint {name:<13} {value:.8g}   {state}")
+    pg = float(res.projected_gradient[best])
+    last = (
+        f"projected gradient {pg:.3g}"
+        if math.isfinite(pg)
+        else f"residual {float(res.residual[best]):.3g}"
+    )
+    if bool(res.converged[best]):
+        print(f"  converged ({last})")
+    else:
+        print(f"  warning: not converged: {res.reason[best]}; last {last}")
     if not bool(res.differentiable):
         print("  warning: the objective is not differentiable at the optimum")
     return 0
@@ -161,10 +263,12 @@ def register(subparsers) -> None:
 
     tun = subparsers.add_parser(
         "tune",
-        help="optimise an objective over chosen parameters within bounds",
-        description="BFGS on the objective in bounded coordinates; speeds (hopf, "
-        "critical) are maximised and the responses minimised unless --maximize "
-        "or --minimize says otherwise.",
+        help="optimise an objective over chosen parameters within bounds and "
+        "constraints, or solve objective = target",
+        description="Projected quasi-Newton (bounds reached exactly, KKT test) with "
+        "an augmented Lagrangian for --constraint; speeds (hopf, critical) are "
+        "maximised and the responses minimised unless --maximize or --minimize "
+        "says otherwise; --target solves objective = target instead.",
     )
     _common(tun)
     tun.add_argument(
@@ -198,6 +302,21 @@ def register(subparsers) -> None:
         help="minimise [default: for amplitude, period, stick_time, rms]",
     )
     tun.add_argument(
+        "--target",
+        type=float,
+        default=None,
+        metavar="VALUE",
+        help="solve objective = VALUE (Newton for one parameter, least squares for "
+        "several) instead of optimising",
+    )
+    tun.add_argument(
+        "--constraint",
+        action="append",
+        metavar="NAME>=VALUE",
+        help="a constraint (repeatable; >=, <= or ==): NAME an objective (e.g. "
+        "critical>=50), a field or FIELD-FIELD (static_friction-kinetic_friction>=100)",
+    )
+    tun.add_argument(
         "--static-at-least-kinetic",
         action="store_true",
         help="keep static_friction >= kinetic_friction",
@@ -205,7 +324,7 @@ def register(subparsers) -> None:
     tun.add_argument(
         "--max-steps",
         type=positive_int,
-        default=30,
-        help="most BFGS steps (not solver steps)",
+        default=100,
+        help="most quasi-Newton steps (each with a line search)",
     )
     tun.set_defaults(func=_run_tune)

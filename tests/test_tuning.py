@@ -239,14 +239,17 @@ def test_tune_finds_closed_form_optimum_from_several_starts():
         starts=[[1.4e6, 2500.0], [5.2e5, 1100.0]],
         progress=False,
     )
-    # optimum (8e5, 1500), value 1; BFGS tolerance 1e-8
+    # optimum (8e5, 1500), value 1; KKT tolerance 1e-6 (scaled gradient) on a
+    # curvature ~200 (scaled): the point to ~1e-8 relative
     np.testing.assert_allclose(
         np.asarray(res.start_optima), [[8e5, 1500.0]] * 3, rtol=1e-6
     )
     assert float(res.value) == pytest.approx(1.0, abs=1e-10)
     pts = np.asarray(res.history_points)
-    assert np.all((pts[..., 0] > 5e5) & (pts[..., 0] < 1.5e6))
-    assert np.all((pts[..., 1] > 1000) & (pts[..., 1] < 3000))
+    # every iterate within the bounds (projection; on a bound is allowed)
+    assert np.all((pts[..., 0] >= 5e5) & (pts[..., 0] <= 1.5e6))
+    assert np.all((pts[..., 1] >= 1000) & (pts[..., 1] <= 3000))
+    assert res.converged.tolist() == [True] * 3
 
 
 def test_tune_where_by_lens_equals_by_name():
@@ -270,33 +273,208 @@ def test_tune_where_by_lens_equals_by_name():
         jw.tune(_Quadratic(), jw.WheelsetParams(), ["mass", lambda p: p.mass])
 
 
-def test_tune_raises_hopf_speed_within_bounds():
-    # dV_H/dF_s > 0 (test above): the optimum is the upper bound, 2000 N, where
-    # V_H is the value boundary_hopf gives directly
+README_BOUNDS = {"static_friction": (1000.0, 2000.0), "spring_stiffness": (5e5, 2e6)}
+
+
+def test_readme_tuning_reaches_the_corner_exactly():
+    # issue 17: dV_H/dF_s > 0 and dV_H/dK_s > 0 everywhere in the box (the
+    # sensitivity test above), so the optimum is the corner (2000 N, 2e6 N/m). The
+    # logistic change of variables put it at infinity (50 steps, F_s 1287 N,
+    # converged False); projection reaches it exactly, and the KKT test (projected
+    # gradient 0 there) says converged. V_H there against boundary_hopf directly.
     res = jw.tune(
         jw.HopfSpeed(),
         jw.WheelsetParams(),
-        ["static_friction"],
-        bounds={"static_friction": (1000.0, 2000.0)},
+        ["static_friction", "spring_stiffness"],
+        bounds=README_BOUNDS,
         maximize=True,
-        max_steps=20,
         progress=False,
     )
-    assert float(res.value) > float(res.initial_value) + 0.1
-    assert 1990.0 < float(res.optimum[0]) <= 2000.0
-    direct = jw.boundary_hopf(res.params, search=(1.0, 1000.0)).parameter
-    assert float(res.value) == pytest.approx(float(direct), rel=1e-12)
-    upper = jw.boundary_hopf(
-        jw.WheelsetParams(static_friction=2000.0), search=(1.0, 1000.0)
+    assert res.converged.tolist() == [True] and res.reason == ("converged",)
+    assert np.asarray(res.optimum).tolist() == [2000.0, 2e6]
+    assert res.active_bounds == (
+        ("static_friction", "upper"),
+        ("spring_stiffness", "upper"),
+    )
+    assert float(res.projected_gradient[0]) == 0.0
+    corner = jw.boundary_hopf(
+        jw.WheelsetParams(static_friction=2000.0, spring_stiffness=2e6),
+        search=(1.0, 1000.0),
     ).parameter
-    assert float(res.value) == pytest.approx(float(upper), abs=1e-3)
+    assert abs(float(res.value) - float(corner)) <= 1e-6
+    assert int(res.num_steps[0]) <= 10  # measured: 4
+    out = res.as_dict()
+    assert out["converged"] is True
+    assert out["active_bounds"] == {
+        "static_friction": "upper",
+        "spring_stiffness": "upper",
+    }
+
+
+def test_target_solve_against_bisection():
+    # V_H(lambda) = 50 m/s: V_H falls with the conicity (elasticity -0.503), so one
+    # root in [0.05, 0.3]; bisection on boundary_hopf itself (60 halvings: 2e-19)
+    # is the reference. Newton stops at |V_H - 50| <= 1e-10 * 50; with dV_H/dlambda
+    # ~ -200 m/s that is 2.5e-11 in lambda, checked at 1e-10.
+    p = jw.WheelsetParams()
+    res = jw.tune(
+        jw.HopfSpeed(),
+        p,
+        "conicity",
+        target=50.0,
+        bounds={"conicity": (0.05, 0.3)},
+        progress=False,
+    )
+    assert bool(res.converged[0]) and res.target == 50.0
+    vh = jax.jit(
+        lambda c: (
+            jw.boundary_hopf(p.replace(conicity=c), search=(1.0, 1000.0)).parameter
+        )
+    )
+    a, b = 0.05, 0.3
+    for _ in range(60):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if float(vh(m)) > 50.0 else (a, m)
+    assert abs(float(res.optimum[0]) - 0.5 * (a + b)) < 1e-10
+    assert abs(float(res.value) - 50.0) <= 5e-9
+    assert int(res.num_steps[0]) <= 8  # measured: 4 Newton steps
+    # a target beyond the bounds is reported, not faked
+    with pytest.warns(UserWarning, match="target not attained"):
+        out = jw.tune(
+            jw.HopfSpeed(),
+            p,
+            "conicity",
+            target=500.0,
+            bounds={"conicity": (0.05, 0.3)},
+            progress=False,
+        )
+    assert not bool(out.converged[0])
+    assert out.active_bounds == (("conicity", "lower"),)
+
+
+class _Cost(jw.AbstractObjective):
+    # a damper "cost" with a closed form, traded against the Hopf speed
+    name = "cost"
+    unit = "-"
+
+    def evaluate(self, p):
+        j = (p.static_friction / 1e4) ** 2 + (p.spring_stiffness / 1e6) ** 2
+        return j, jnp.asarray(True)
+
+
+def test_constrained_interior_optimum_against_a_grid():
+    # min cost s.t. V_H >= 50 m/s: the start (V_H 44.4) is infeasible, the optimum lies
+    # inside the box with the constraint active. References: a brute-force grid of
+    # the same two functions (coarse over the box, then fine around its best feasible
+    # point: spacing 2.5 N x 2500 N/m), and the KKT condition itself, grad cost =
+    # mu grad V_H, with both gradients from jax.grad (independent of the optimiser).
+    bounds = {"static_friction": (500.0, 3000.0), "spring_stiffness": (5e5, 2e6)}
+    res = jw.tune(
+        _Cost(),
+        jw.WheelsetParams(),
+        ["static_friction", "spring_stiffness"],
+        bounds=bounds,
+        constraints=[jw.Constraint(jw.HopfSpeed(), lower=50.0)],
+        progress=False,
+    )
+    assert bool(res.converged[0]) and res.active_bounds == ()
+    assert res.constraint_names == ("hopf",)
+    assert bool(res.constraint_active[0])
+    assert abs(float(res.constraint_values[0]) - 50.0) <= 1e-6
+
+    base = jw.WheelsetParams()
+    hopf = jax.jit(
+        jax.vmap(
+            lambda f, k: jw.HopfSpeed()(
+                base.replace(static_friction=f, spring_stiffness=k)
+            )
+        )
+    )
+
+    def cost(f, k):
+        return (f / 1e4) ** 2 + (k / 1e6) ** 2
+
+    # the whole box on a 51 x 61 grid: no feasible grid point beats the optimum
+    f, k = (
+        a.ravel()
+        for a in jnp.meshgrid(
+            jnp.linspace(500.0, 3000.0, 51), jnp.linspace(5e5, 2e6, 61), indexing="ij"
+        )
+    )
+    feasible = hopf(f, k) >= 50.0
+    assert bool(jnp.any(feasible))
+    assert float(res.value) <= float(jnp.min(jnp.where(feasible, cost(f, k), jnp.inf)))
+    # the constraint curve resolved on a grid of F_s (1 N): for each F_s the smallest
+    # feasible K_s by bisection on V_H (increasing in K_s; 45 halvings of 1.5e6 N/m:
+    # 4e-8 N/m), then the cheapest point of the profile. Along the curve the cost is
+    # flat (curvature ~2e-8 per N^2), so the grid's best cost is within 1e-8 of the
+    # optimum and its F_s within a few N. The optimiser's point satisfies V_H >= 50
+    # to ctol (measured 2e-8 m/s above), worth mu * 2e-8 = 2.5e-9 in cost.
+    fs = jnp.linspace(1500.0, 1900.0, 201)
+    lo, hi = jnp.full_like(fs, 5e5), jnp.full_like(fs, 2e6)
+    for _ in range(45):
+        mid = 0.5 * (lo + hi)
+        up = hopf(fs, mid) >= 50.0
+        lo, hi = jnp.where(up, lo, mid), jnp.where(up, mid, hi)
+    profile = cost(fs, hi)
+    i = int(jnp.argmin(profile))
+    assert 0 < i < fs.size - 1  # an interior minimum of the profile
+    assert abs(float(profile[i]) - float(res.value)) < 1e-8
+    assert abs(float(res.optimum[0]) - float(fs[i])) < 5.0  # measured 1696.0 N
+    assert abs(float(res.optimum[1]) - float(hi[i])) < 1e2  # measured 1.25866e6 N/m
+    g_cost = jax.grad(_Cost())(res.params)
+    g_vh = jax.grad(jw.HopfSpeed())(res.params)
+    mu = float(res.constraint_multipliers[0])
+    for name in ("static_friction", "spring_stiffness"):
+        assert float(getattr(g_cost, name)) == pytest.approx(
+            mu * float(getattr(g_vh, name)), rel=1e-6
+        )
+
+
+def test_unconverged_run_warns_and_reports_every_start():
+    # two starts of the closed-form quadratic, one step only: each is reported, the
+    # warning names the reason and the last projected gradient
+    bounds = {"spring_stiffness": (5e5, 1.5e6), "static_friction": (1000.0, 3000.0)}
+    with pytest.warns(UserWarning, match="step limit reached; last projected"):
+        res = jw.tune(
+            _Quadratic(),
+            jw.WheelsetParams(),
+            ["spring_stiffness", "static_friction"],
+            bounds=bounds,
+            starts=[[1.4e6, 2500.0]],
+            max_steps=1,
+            progress=False,
+        )
+    assert res.reason == ("step limit reached",) * 2
+    assert res.converged.tolist() == [False, False]
+    out = res.as_dict()
+    assert len(out["starts"]) == 2 and out["converged"] is False
+    assert all(s["projected_gradient"] > 1e-6 for s in out["starts"])
+
+
+def test_progress_estimates_from_the_step_time(monkeypatch):
+    # the first step (compilation) is timed apart; the estimate is the mean of the
+    # others times the steps left (an upper bound: a run may converge earlier)
+    from jaxwheel import _tune
+
+    clock = iter([0.0, 30.0, 30.5, 31.0])
+    monkeypatch.setattr(_tune.time, "perf_counter", lambda: next(clock))
+    bar = _tune._Progress(10, enabled=False)
+    assert bar.estimate() is None
+    bar.update(value=1.0)  # 30 s: the compiling first step
+    assert bar.estimate() is None and bar.first == 30.0
+    bar.update(value=1.0)
+    bar.update(value=1.0)
+    per, left = bar.estimate()
+    assert per == 0.5 and left == 0.5 * 7
+    bar.close()
 
 
 def test_tune_rejects_bad_input():
     p = jw.WheelsetParams()
     with pytest.raises(ValueError, match="'stiffness' is not a field"):
         jw.tune(jw.HopfSpeed(), p, ["stiffness"])
-    with pytest.raises(ValueError, match="strictly inside"):
+    with pytest.raises(ValueError, match="within the bounds"):
         jw.tune(
             jw.HopfSpeed(),
             p,
@@ -390,6 +568,56 @@ def test_cli_sensitivity_and_tune_json(capsys, tmp_path):
     ]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
+    # the optimum on the upper bound, reached exactly and converged (issue 17: the
+    # old CLI stopped unconverged inside the box without saying so)
     assert out["value"] > out["initial_value"]
-    assert 1000 < out["optimum"]["static_friction"] < 2000
+    assert out["optimum"]["static_friction"] == 2000.0
+    assert out["converged"] is True and out["reason"] == "converged"
+    assert out["active_bounds"] == {"static_friction": "upper"}
     assert len(out["history"][0]) >= 2
+    assert main(argv[:-1]) == 0  # the text output says so
+    text = capsys.readouterr().out
+    assert "(on its upper bound)" in text and "converged (projected gradient 0)" in text
+
+
+def test_cli_target_and_constraint(capsys):
+    # --target: the conicity where V_H = 50 m/s, as the API finds it (and the
+    # bisection of test_target_solve_against_bisection: 0.118339081)
+    argv = ["tune", "--objective", "hopf", "--free", "conicity", "--target", "50"]
+    assert main(argv + ["--bounds", "conicity=0.05:0.3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["converged"] is True and out["target"] == 50.0
+    assert out["optimum"]["conicity"] == pytest.approx(0.118339081, abs=1e-9)
+    assert abs(out["value"] - 50.0) <= 5e-9
+    # --constraint on a field: maximise V_H over K_s <= 1.5e6 N/m by the augmented
+    # Lagrangian (inactive bound 2e6): active, with multiplier dV_H/dK_s there
+    argv = [
+        "tune",
+        "--objective",
+        "hopf",
+        "--parameter",
+        "spring_stiffness",
+        "--bounds",
+        "spring_stiffness=5e5:2e6",
+        "--constraint",
+        "spring_stiffness<=1.5e6",
+        "--json",
+    ]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["converged"] is True and out["active_bounds"] == {}
+    base = argv[:-3]  # without the constraint and --json
+    assert out["optimum"]["spring_stiffness"] == pytest.approx(1.5e6, rel=1e-7)
+    (con,) = out["constraints"]
+    assert con["name"] == "spring_stiffness" and con["active"] is True
+    dvh = jax.grad(jw.HopfSpeed())(jw.WheelsetParams(spring_stiffness=1.5e6))
+    assert con["multiplier"] == pytest.approx(float(dvh.spring_stiffness), rel=1e-5)
+    for bad, message in (
+        ("critical>50", "NAME>=VALUE"),
+        ("mass>=x", "a number"),
+        ("stiffness>=1", "neither an objective"),
+    ):
+        assert main(base + ["--constraint", bad]) == 2
+        assert message in capsys.readouterr().err
+    assert main(base + ["--target", "50", "--maximize"]) == 2
+    assert "--target excludes" in capsys.readouterr().err
