@@ -47,7 +47,7 @@ def plot_sensitivity(
 
 
 def plot_tune_history(result, *, fig: Figure | None = None) -> Figure:
-    """The objective against the BFGS step for every start of a
+    """The objective against the quasi-Newton step for every start of a
     [`jaxwheel.TuneResult`][] (`history_values`).
 
     **Arguments:**
@@ -73,7 +73,7 @@ def plot_tune_history(result, *, fig: Figure | None = None) -> Figure:
     for i, row in enumerate(values):
         ok = np.isfinite(row)
         ax.plot(np.nonzero(ok)[0], row[ok], "o-", ms=3, label=f"start {i}")
-    ax.set_xlabel("BFGS step")
+    ax.set_xlabel("quasi-Newton step")
     ax.set_ylabel("objective")
     ax.set_title(
         ("maximise" if result.maximize else "minimise")

@@ -174,6 +174,10 @@ CHECKS = {
         ),
         Stated("0.19283 m", "dA.conicity"),
         Stated("16.6 m/s^2", "jw.rms_response(p).rms"),
+        # the tuning: exactly the corner (integers: exact), V_H there
+        Stated("[2000, 2e6]", "res.optimum"),
+        Stated("63.5683 m/s", "res.value"),
+        Stated("conicity 0.118339", "lam50.optimum"),
         # the prose under the block
         Stated(
             "half gauge 1.06, K_s 0.505, conicity -0.503",
@@ -220,6 +224,11 @@ asym_fold = [s.parameter for s in down.special if s.kind == jw.SpecialPoint.FOLD
 """,
     TUNING: """
 elasticity = dict(zip(s.fields, map(float, s.elasticity)))
+# the block's "[True]" and "both upper bounds"
+assert res.converged.tolist() == [True] and bool(lam50.converged[0])
+assert res.active_bounds == (
+    ("static_friction", "upper"), ("spring_stiffness", "upper")
+)
 """,
 }
 

@@ -617,7 +617,9 @@ def test_cli_target_and_constraint(capsys):
         ("mass>=x", "a number"),
         ("stiffness>=1", "neither an objective"),
     ):
-        assert main(base + ["--constraint", bad]) == 2
-        assert message in capsys.readouterr().err
-    assert main(base + ["--target", "50", "--maximize"]) == 2
-    assert "--target excludes" in capsys.readouterr().err
+        with pytest.raises(SystemExit) as e:
+            main(base + ["--constraint", bad])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--target", "50", "--maximize"])
+    assert e.value.code == 2 and "--target excludes" in capsys.readouterr().err
