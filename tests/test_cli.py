@@ -71,7 +71,7 @@ def test_every_option_has_help_with_its_default():
     assert "relative tolerance of the solver [default: 1e-07]" in text["section"]
     assert "[default: 10000000]" in text["diagram"]
     assert "per renormalisation interval" in text["lyapunov"]
-    assert "[default: 30]" in text["tune"]  # BFGS steps
+    assert "[default: 100]" in text["tune"]  # optimiser steps
 
 
 @pytest.mark.parametrize(
