@@ -37,13 +37,15 @@ turn of the branch), a complex pair on the unit circle a Neimark-Sacker bifurcat
 symmetric orbits do not period-double generically. An asymmetric orbit has a distinct
 mirror image (a mirror pair).
 
-**Implementation.** One compiled kernel, the event-driven integrator with five
-forward-mode tangents (the four state directions and one parameter direction), serves
-every computation here: return map and Jacobian, $\partial P/\partial\mu$, monodromy,
-events (stick phases, the half map), and long brute-force runs. Its compilation
-depends only on the integrator options and $k$, never on parameter values. Newton's
-method, the continuation and the location of special points run in Python around it,
-so they are not `jit`-able themselves.
+**Implementation.** Newton's method is the damped Newton of `jaxwheel._shooting`, in
+JAX (one kernel evaluation per iteration), for `periodic_orbit` and for every
+correction of the continuation. The host analysis of a converged orbit (its events,
+stick phases, symmetry and half map, the monodromy) uses one more compiled kernel, the
+event-driven integrator with five forward-mode tangents (the four state directions and
+one parameter direction); its compilation depends only on the integrator options and
+$k$, never on parameter values. The continuation driver and the location of special
+points run in Python around them, so `continue_cycles` is not `jit`-able itself
+(`jaxwheel.critical_speed`, which needs only the fold, is).
 """
 
 import math
