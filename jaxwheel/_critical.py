@@ -258,7 +258,8 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
         # speed along the tangent (near a fast cycle the branch is steep in V(a))
         a = b.u[0]
         da = jnp.where(direction > 0, a * (1 - jnp.exp(-h)), a * (jnp.exp(h) - 1))
-        cap = 0.05 * jnp.abs(b.u[3]) / jnp.maximum(jnp.abs(b.g), 1e-300)
+        scale = jnp.maximum(jnp.abs(b.u[3]), 1.0)  # a parameter near 0: absolute
+        cap = 0.05 * scale / jnp.maximum(jnp.abs(b.g), 1e-300)
         cap = cap * jnp.minimum(1.0, h / h_first)  # a failed step shortens both
         return a - direction * jnp.minimum(da, cap)
 

@@ -92,7 +92,10 @@ def test_second_process_reads_the_compiled_kernels(tmp_path):
     assert any(name.startswith("jit_run_lanes-") for name in written)
     second = _run(env)
     assert second["hits"] >= 1
-    assert second["misses"] <= first["misses"] - second["hits"]
+    # no more compiles than the first process (a small kernel whose compile time
+    # crosses the cache's minimum compile time between the runs, under load, is
+    # looked up again in both: so not `first - hits`)
+    assert second["misses"] <= first["misses"]
     assert second["x"] == first["x"]  # the same executable: bitwise the same state
     # switched off: no directory, no cache traffic
     env["JAXWHEEL_NO_CACHE"] = "1"
