@@ -57,18 +57,21 @@ from ._lens import as_lens, lens_fields, Where
 from ._params import check_params, WheelsetParams
 from ._poincare import _run_section, section_state
 from ._repr import pretty_repr
-from ._shooting import at, measure, newton, NewtonSolution, Shooting
+from ._shooting import (
+    _Z,
+    as_float_leaves,
+    at,
+    measure,
+    newton,
+    NewtonSolution,
+    Shooting,
+)
 from ._system import AbstractFilippovSystem
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched
 _CORRECTOR_STEPS = 8  # Newton steps of a correction along the branch
 _START_FACTOR = 1.125  # default start: 1.125 V_H (50 m/s at the default parameters)
-_Z = np.array([0, 2, 3])
-
-
-def _speed(p):
-    return p.speed
 
 
 class CriticalSpeedResult(eqx.Enumeration):
@@ -271,13 +274,14 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
             lambda c: (c.phase, c.result), c, (_i32(_DONE), _i32(code._value))
         )
 
-    def secant(lo: _Branch, hi: _Branch, value: Callable):
-        f_lo, f_hi = value(lo), value(hi)
-        a_lo, a_hi = lo.u[0], hi.u[0]
+    def secant(a_lo, a_hi, f_lo, f_hi, ok=True):
+        # the secant's zero, or the midpoint where it leaves the bracket
         a = a_hi - f_hi * (a_hi - a_lo) / (f_hi - f_lo)
-        # keep inside the bracket, away from its ends
-        inside = jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
+        inside = ok & jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
         return jnp.where(inside, a, 0.5 * (a_lo + a_hi))
+
+    def bracket_secant(lo: _Branch, hi: _Branch, value: Callable):
+        return secant(lo.u[0], hi.u[0], value(lo), value(hi))
 
     def body(c: _Carry) -> _Carry:
         starting = c.phase == _START
@@ -343,7 +347,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
                     (_i32(phase), here, c.last, _i32(0), _i32(0)),
                 )
                 value = _value_of(phase)
-                a = secant(c.lo, c.hi, value)
+                a = bracket_secant(c.lo, c.hi, value)
                 return eqx.tree_at(
                     lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
                 )
@@ -419,9 +423,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
             lo_v = jnp.where(halve & (stuck == -1), 0.5 * val(lo), val(lo))
             hi_v = jnp.where(halve & (stuck == 1), 0.5 * val(hi), val(hi))
             a_lo, a_hi = lo.u[0], hi.u[0]
-            a = a_hi - hi_v * (a_hi - a_lo) / (hi_v - lo_v)
-            inside = ok & jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
-            a = jnp.where(inside, a, 0.5 * (a_lo + a_hi))
+            a = secant(a_lo, a_hi, lo_v, hi_v, ok)
             near_lo = jnp.abs(a - a_lo) < jnp.abs(a - a_hi)
             pred = jnp.where(near_lo, predict(lo, a), predict(hi, a))
             width = jnp.abs(a_hi - a_lo)
@@ -463,7 +465,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
                         c,
                         (_i32(_FOLD), here, c.last, _i32(0), _i32(0)),
                     )
-                    a = secant(c.lo, c.hi, _value_of(_FOLD))
+                    a = bracket_secant(c.lo, c.hi, _value_of(_FOLD))
                     return eqx.tree_at(
                         lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
                     )
@@ -594,16 +596,6 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch):
     return fold(params, u_start, jnp.asarray(warm))
 
 
-def _as_float_leaves(tree):
-    return jtu.tree_map(
-        lambda leaf: (
-            jnp.asarray(leaf, dtype=float) if eqx.is_array_like(leaf) else leaf
-        ),
-        tree,
-        is_leaf=lambda x: isinstance(x, bool),
-    )
-
-
 @eqx.filter_jit
 def _critical_speed(params, where, start_speed, guess, transient, start, alg, hopf):
     wheelset = isinstance(params, WheelsetParams)
@@ -728,9 +720,9 @@ def critical_speed(
     ```
     """
     if isinstance(params, WheelsetParams):
-        params = check_params(_as_float_leaves(params))
+        params = check_params(as_float_leaves(params))
     elif isinstance(params, AbstractFilippovSystem):
-        params = _as_float_leaves(params)
+        params = as_float_leaves(params)
         if start_speed is None and start is None:
             raise ValueError(
                 "critical_speed of a general system needs start_speed (the start "

@@ -31,11 +31,10 @@ from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._params import check_params, WheelsetParams
 from ._poincare import _run_section
 from ._repr import pretty_repr
-from ._shooting import measure, newton, Shooting
+from ._shooting import _Z, measure, newton, Shooting
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
-_Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot)
 _MARGIN = 1e-6  # relative arrival margin below which the event sequence may change
 _CONDITION = 1e-6  # smallest singular value of DP - I below which we call it a fold
 

@@ -70,6 +70,8 @@ from ._poincare import section_state
 from ._repr import pretty_repr
 from ._shooting import (
     _Run,
+    _Z,
+    as_float_leaves as _as_float_leaves,
     newton,
     period_events,
     run_lane,  # noqa: F401 (re-exported for the older import path)
@@ -81,9 +83,6 @@ from ._system import AbstractFilippovSystem
 from ._user_warning import warn_user
 
 
-_Z = np.array([0, 2, 3])  # the section coordinates (y, psi, psidot) in the state
-
-
 def _speed(p):
     return p.speed
 
@@ -91,19 +90,6 @@ def _speed(p):
 # ---------------------------------------------------------------------------------
 # The kernel
 # ---------------------------------------------------------------------------------
-
-
-def _as_float_leaves(params):
-    # Python floats would be static under `filter_jit` (a recompilation per value).
-    return jtu.tree_map(
-        lambda leaf: (
-            jnp.asarray(leaf, dtype=float)
-            if isinstance(leaf, float | int | np.ndarray | jax.Array)
-            and not isinstance(leaf, bool)
-            else leaf
-        ),
-        params,
-    )
 
 
 def _prepare(params):
@@ -312,14 +298,6 @@ def _evaluate(z, params, dparams, k, alg: Shooting) -> _MapEval:
 
 
 @eqx.filter_jit
-def _shoot(z, params, k: int, alg: Shooting):
-    u0 = jnp.concatenate([z, jnp.zeros((1,), z.dtype)])
-    e_mu = jnp.zeros((4,), z.dtype).at[3].set(1.0)
-    sol = newton(u0, e_mu, 0.0, params, None, k, alg)
-    return sol.u[:3], sol.steps, sol.result
-
-
-@eqx.filter_jit
 def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
     params = jax.lax.stop_gradient(params)
     sol = newton(u_pred, normal, normal @ u_pred, params, where, k, alg)
@@ -331,7 +309,10 @@ def _newton(z, params, dparams, k, alg: Shooting):
     `jaxwheel._shooting`, in JAX), then the host's evaluation of the result;
     returns (evaluation, steps, ok)."""
     z = jnp.asarray(z, dtype=float)
-    z, steps, result = _shoot(z, jax.lax.stop_gradient(params), k, alg)
+    u0 = jnp.concatenate([z, jnp.zeros((1,), z.dtype)])
+    e_mu = jnp.zeros((4,), z.dtype).at[3].set(1.0)
+    u, steps, result = _correct(u0, e_mu, params, None, k, alg)
+    z = u[:3]
     ev = _evaluate(np.asarray(z), params, dparams, k, alg)
     return ev, int(steps), bool(int(result) == 0) and ev.ok
 

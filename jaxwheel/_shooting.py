@@ -141,6 +141,19 @@ class Shooting(eqx.Module):
         return self.newton_atol + self.newton_rtol * np.abs(z)
 
 
+def as_float_leaves(params):
+    # Python floats would be static under `filter_jit` (a recompilation per value).
+    return jtu.tree_map(
+        lambda leaf: (
+            jnp.asarray(leaf, dtype=float)
+            if isinstance(leaf, float | int | np.ndarray | jax.Array)
+            and not isinstance(leaf, bool)
+            else leaf
+        ),
+        params,
+    )
+
+
 def system_of(params) -> AbstractFilippovSystem:
     """The Filippov system of `params` (a wheelset's, or `params` itself)."""
     if isinstance(params, AbstractFilippovSystem):
