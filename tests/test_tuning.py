@@ -431,6 +431,57 @@ def test_constrained_interior_optimum_against_a_grid():
         )
 
 
+class _Friction(jw.AbstractObjective):
+    # the static friction itself [kN]: maximised against a bound on V*
+    name = "friction"
+    unit = "kN"
+
+    def evaluate(self, p):
+        return p.static_friction / 1e3, jnp.asarray(True)
+
+
+def test_critical_speed_as_a_constraint():
+    # max F_s s.t. V* >= 44.44 m/s: V* falls with F_s (dV*/dF_s = -1.57e-4 m/s per N
+    # at 1200 N), so the optimum is on the constraint, at the F_s where V* = 44.44.
+    # References, independent of the optimiser: that F_s by a secant on
+    # `critical_speed` itself, and the KKT multiplier d(F_s/1e3)/dF_s / |dV*/dF_s|
+    # with dV*/dF_s by a central difference (h = 2 N: V* is smooth here and located
+    # to ~1e-10 m/s, so the difference is good to ~1e-6 relative).
+    limit = 44.44
+    res = jw.tune(
+        _Friction(),
+        jw.WheelsetParams(),
+        "static_friction",
+        bounds={"static_friction": (1000.0, 2500.0)},
+        maximize=True,
+        constraints=[jw.Constraint(jw.NonlinearCriticalSpeed(), lower=limit)],
+        progress=False,
+    )
+    assert bool(res.converged[0]) and res.active_bounds == ()
+    assert res.constraint_names == ("critical",) and bool(res.constraint_active[0])
+
+    def critical(fs):
+        cs = jw.critical_speed(jw.WheelsetParams(static_friction=fs), hopf=False)
+        assert cs.result == jw.CriticalSpeedResult.successful
+        return float(cs.speed)
+
+    a, b = 1200.0, 1260.0
+    fa, fb = critical(a) - limit, critical(b) - limit
+    assert fa > 0 > fb  # bracketed
+    for _ in range(6):
+        a, fa, b = b, fb, b - fb * (b - a) / (fb - fa)
+        fb = critical(b) - limit
+    assert abs(fb) < 1e-9
+    # V* >= limit to ctol (1e-8 relative: 4e-7 m/s, i.e. 3e-3 N of F_s)
+    assert abs(float(res.constraint_values[0]) - limit) <= 1e-6
+    assert abs(float(res.optimum[0]) - b) < 1e-2
+    h = 2.0
+    slope = (critical(b + h) - critical(b - h)) / (2 * h)
+    assert slope < 0
+    mu = float(res.constraint_multipliers[0])
+    assert abs(mu) == pytest.approx(1e-3 / abs(slope), rel=1e-4)
+
+
 def test_unconverged_run_warns_and_reports_every_start():
     # two starts of the closed-form quadratic, one step only: each is reported, the
     # warning names the reason and the last projected gradient
