@@ -31,7 +31,7 @@ from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._params import check_params, WheelsetParams
 from ._poincare import _run_section
 from ._repr import pretty_repr
-from ._shooting import _Z, measure, newton, Shooting
+from ._shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
@@ -55,9 +55,14 @@ class HuntingCycle(eqx.Module):
     - `condition`: smallest singular value of $D_zP^k - I$ (0 at a fold).
     - `arrival_margin`: $\min |sR - F_s|/F_s$ over the arrivals on $\Sigma$
         (0 at a crossing-sliding bifurcation).
-    - `residual`: $\max_i |F_i|$; `iterations`: Newton steps taken.
-    - `converged`: Newton converged; `differentiable`: converged, `condition` and
-        `arrival_margin` above 1e-6, so that the derivatives are meaningful.
+    - `residual`: $\max_i |F_i|$; `newton_steps`: Newton steps taken; `result`: a
+        [`jaxwheel.ShootingResult`][] (`converged` is `result == successful`).
+    - `differentiable`: converged, `condition` and `arrival_margin` above 1e-6, so
+        that the derivatives are meaningful.
+
+    It is the JAX part of a [`jaxwheel.PeriodicOrbit`][], with the same names and
+    meanings: `orbit.cycle` is the `HuntingCycle` of a host-analysed orbit (the same
+    damped Newton of `jaxwheel._shooting` finds both).
 
     `amplitude`, `period` and `stick_time` (and `point`) carry derivatives in the
     parameters (module docstring); the other fields do not.
@@ -81,9 +86,14 @@ class HuntingCycle(eqx.Module):
     condition: Float[Array, "*batch"]
     arrival_margin: Float[Array, "*batch"]
     residual: Float[Array, "*batch"]
-    iterations: Int[Array, "*batch"]
-    converged: Bool[Array, "*batch"]
+    newton_steps: Int[Array, "*batch"]
+    result: ShootingResult
     differentiable: Bool[Array, "*batch"]
+
+    @property
+    def converged(self) -> Bool[Array, "*batch"]:
+        """Newton converged (`result == ShootingResult.successful`)."""
+        return self.result == ShootingResult.successful
 
 
 def _solve(params, guess, k, sh):
@@ -95,7 +105,7 @@ def _solve(params, guess, k, sh):
         jnp.max(jnp.abs(ev.residual)),
         ev.jacobian[:, :3],
         sol.steps.astype(guess.dtype),
-        (sol.result == 0).astype(guess.dtype),
+        sol.result.astype(guess.dtype),
         ev.num_stick.astype(guess.dtype),
         ev.closeness,
     )
@@ -140,10 +150,6 @@ def _cycle(params, guess, k, sh):
     return cycle(params, guess)
 
 
-def _float_params(params):
-    return jtu.tree_map(lambda leaf: jnp.asarray(leaf, dtype=float), params)
-
-
 @eqx.filter_jit
 def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
     if guess is None:
@@ -168,11 +174,16 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
     (z, period, amplitude, stick), info = _cycle(
         params, jax.lax.stop_gradient(guess), k, sh
     )
-    residual, a, it, converged, num_stick, margin = map(jax.lax.stop_gradient, info)
+    residual, a, it, code, num_stick, margin = map(jax.lax.stop_gradient, info)
     mult = jnp.linalg.eigvals(a + jnp.eye(3))
     mult = mult[jnp.argsort(-jnp.abs(mult))]
     condition = jnp.linalg.svd(a, compute_uv=False)[-1]
-    converged = converged > 0
+    code = code.astype(jnp.int32)
+    converged = code == ShootingResult.successful._value
+    result = ShootingResult.where(
+        converged, ShootingResult.successful, ShootingResult.newton_failed
+    )
+    result = eqx.tree_at(lambda r: r._value, result, code)
     return HuntingCycle(
         point=z,
         amplitude=amplitude,
@@ -184,8 +195,8 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
         condition=condition,
         arrival_margin=margin,
         residual=residual,
-        iterations=it.astype(jnp.int32),
-        converged=converged,
+        newton_steps=it.astype(jnp.int32),
+        result=result,
         differentiable=converged & (condition > _CONDITION) & (margin > _MARGIN),
     )
 
@@ -235,7 +246,7 @@ def hunting_cycle(
         raise ValueError(f"k must be a positive integer, got {k}.")
     if not np.isfinite(transient) or transient < 0:
         raise ValueError(f"transient must be finite and >= 0, got {transient}.")
-    params = check_params(_float_params(params))
+    params = check_params(as_float_leaves(params))
     guess = jnp.asarray(_DEFAULT_STATE if guess is None else guess, dtype=float)
     if guess.shape[-1:] not in ((3,), (4,)):
         raise ValueError(

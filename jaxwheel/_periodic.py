@@ -64,6 +64,7 @@ from ._continuation import (
     ContinuationStop,
     SpecialPoint,
 )
+from ._hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
 from ._lens import as_lens, Where
 from ._params import check_params, WheelsetParams
 from ._poincare import section_state
@@ -212,6 +213,38 @@ class PeriodicOrbit(eqx.Module):
     def k(self) -> int:
         """Number of section returns per period."""
         return self.points.shape[0]
+
+    @property
+    def cycle(self) -> HuntingCycle:
+        """This orbit as a [`jaxwheel.HuntingCycle`][], the result of
+        [`jaxwheel.hunting_cycle`][]: the same fields with the same meanings (the
+        amplitude is the largest $y$ of `points`, the arrival margin the smallest
+        $|$`arrival_force`$|/F_s$, the condition the smallest singular value of
+        $D_zP^k - I$), without the host analysis."""
+        a = self.map_jacobian - jnp.eye(3)
+        condition = jnp.linalg.svd(a, compute_uv=False)[-1]
+        force = jnp.abs(self.arrival_force)
+        margin = (
+            jnp.min(force) / self.params.static_friction
+            if force.size
+            else jnp.asarray(jnp.inf)
+        )
+        converged = self.result == ShootingResult.successful
+        return HuntingCycle(
+            point=self.points[0],
+            amplitude=jnp.max(self.points[:, 0]),
+            period=self.period,
+            stick_time=self.stick_time,
+            num_stick=self.num_stick,
+            map_jacobian=self.map_jacobian,
+            map_multipliers=self.map_multipliers,
+            condition=condition,
+            arrival_margin=margin,
+            residual=self.residual,
+            newton_steps=self.newton_steps,
+            result=self.result,
+            differentiable=converged & (condition > _CONDITION) & (margin > _MARGIN),
+        )
 
 
 def _by_modulus(values):

@@ -260,6 +260,26 @@ def test_stick_cycle_at_44_48(orbit4448):
     assert float(orbit4448.trivial_error) < 1e-6
 
 
+def test_orbit_cycle_view_is_hunting_cycle(orbit4448):
+    # one shooting: `periodic_orbit(...).cycle` and `hunting_cycle` run the same
+    # damped Newton from the same guess, so the point agrees to round-off; the
+    # Jacobian comes from two integrations of the tangents (host kernel with five,
+    # JAX measure with four) at 1e-10, so 1e-7 relative covers both
+    view = orbit4448.cycle
+    cycle = jw.hunting_cycle(P.replace(speed=44.48), Z4448)
+    assert type(view) is type(cycle)
+    np.testing.assert_allclose(view.point, cycle.point, rtol=0, atol=1e-12)
+    for field in ("amplitude", "period", "stick_time"):
+        np.testing.assert_allclose(getattr(view, field), getattr(cycle, field), 1e-10)
+    np.testing.assert_allclose(view.map_jacobian, cycle.map_jacobian, 1e-7, 1e-9)
+    np.testing.assert_allclose(view.condition, cycle.condition, 1e-6)
+    np.testing.assert_allclose(view.arrival_margin, cycle.arrival_margin, 1e-8)
+    assert int(view.num_stick) == int(cycle.num_stick) == 2
+    assert int(view.newton_steps) == int(cycle.newton_steps)
+    assert view.result == cycle.result == jw.ShootingResult.successful
+    assert bool(view.converged) and bool(view.differentiable == cycle.differentiable)
+
+
 def test_fold_and_crossing_sliding_against_brute_force(orbit4448, critical):
     up = continue_cycles(
         orbit4448,
