@@ -417,13 +417,27 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch):
             )
             lo = pick(c.lo, pick(here, c.lo, ok), same_as_hi)
             hi = pick(pick(here, c.hi, ok), c.hi, same_as_hi)
-            # Illinois: halve the value kept at an end that stays twice in a row
+            # Illinois: halve the value kept at an end that stays twice in a row,
+            # and keep it halved (cumulative: a value near round-off at the
+            # moving end otherwise holds the secant there, 1e-16 per step)
             stuck = jnp.where(ok, jnp.where(same_as_hi, -1, 1), 0).astype(jnp.int32)
             halve = (stuck == c.stuck) & (stuck != 0)
-            lo_v = jnp.where(halve & (stuck == -1), 0.5 * val(lo), val(lo))
-            hi_v = jnp.where(halve & (stuck == 1), 0.5 * val(hi), val(hi))
+
+            def halved(b: _Branch, on):
+                f = jnp.where(on, 0.5, 1.0)
+                return eqx.tree_at(
+                    lambda b: (b.g, b.margin),
+                    b,
+                    (
+                        jnp.where(c.phase == _FOLD, f * b.g, b.g),
+                        jnp.where(c.phase == _CROSSING, f * b.margin, b.margin),
+                    ),
+                )
+
+            lo = halved(lo, halve & (stuck == -1))
+            hi = halved(hi, halve & (stuck == 1))
             a_lo, a_hi = lo.u[0], hi.u[0]
-            a = secant(a_lo, a_hi, lo_v, hi_v, ok)
+            a = secant(a_lo, a_hi, val(lo), val(hi), ok)
             near_lo = jnp.abs(a - a_lo) < jnp.abs(a - a_hi)
             pred = jnp.where(near_lo, predict(lo, a), predict(hi, a))
             width = jnp.abs(a_hi - a_lo)

@@ -169,6 +169,24 @@ def test_vmap_equals_single_calls_and_no_retrace(batch):
     assert _critical_speed._cached._cache_size() == size
 
 
+def test_crossing_location_is_superlinear():
+    # conicity 0.5457 (lane 57 of the 64-lane benchmark): the crossing-sliding point
+    # lies 1.1 mm/s above the fold, where the arrival margin's round-off (1e-14) at
+    # the moving end held a non-cumulative Illinois secant there, 1e-16 per step
+    # (554 evaluations; the other lanes take 43-65). Checked independently: the host
+    # analysis of the orbit at the located point has an arrival on the stick bound.
+    p = P.replace(conicity=float(np.linspace(0.03, 0.6, 64)[57]))
+    cs = jw.critical_speed(p)
+    assert cs.result == SUCCESS and int(cs.evaluations) < 150
+    assert 0 < float(cs.crossing_sliding_speed - cs.speed) < 2e-3
+    state = np.asarray(cs.crossing_sliding_state)
+    z = state[[0, 2, 3]]
+    orbit = jw.periodic_orbit(p.replace(speed=cs.crossing_sliding_speed), z)
+    force = np.min(np.abs(np.asarray(orbit.arrival_force)))
+    # located to locate_rtol in amplitude: |sR - F_s| ~ 1e-6 F_s at most
+    assert force / float(p.static_friction) < 1e-6
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="transient"):
         jw.critical_speed(P, transient=-1.0)
