@@ -7,11 +7,12 @@ import jax
 # continuation needs double precision, so x64 is enabled on import.
 jax.config.update("jax_enable_x64", True)
 
-from ._cache import enable_compilation_cache as _enable_compilation_cache  # noqa: E402
+from ._misc.cache import enable_compilation_cache as _enable_compilation_cache  # noqa: E402
 
 
 # Compiled kernels are kept on disk (per user) so that a second process does not
-# compile them again: see jaxwheel/_cache.py for the directory and how to turn it off.
+# compile them again: see jaxwheel/_misc/cache.py for the directory and how to turn it
+# off.
 _enable_compilation_cache()
 
 from ._classify import (  # noqa: E402

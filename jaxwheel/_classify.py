@@ -42,11 +42,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Complex
 
-from ._custom_types import Array, ArrayLike, Bool, Float, Int
 from ._integrate import EventDrivenSolver
+from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
+from ._misc.repr import pretty_repr
 from ._params import field_names, WheelsetParams
 from ._poincare import poincare
-from ._repr import pretty_repr
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem
 

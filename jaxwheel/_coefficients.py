@@ -2,7 +2,7 @@
 
 import equinox as eqx
 
-from ._custom_types import Array
+from ._misc.custom_types import Array
 from ._params import WheelsetParams
 
 

@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 
 from ._coefficients import _coefficients, Coefficients
-from ._custom_types import Array, Scalar, State
+from ._misc.custom_types import Array, Scalar, State
 from ._params import WheelsetParams
 
 

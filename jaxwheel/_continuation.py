@@ -23,7 +23,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int, PyTree
 
 from ._lens import as_lens, Where
-from ._repr import pretty_repr
+from ._misc.repr import pretty_repr
 
 
 Field = Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]]

@@ -43,15 +43,15 @@ from ._classify import (
     Symmetry,
     wheelset_thresholds,
 )
-from ._custom_types import Array, Float, Int
 from ._integrate import EventDrivenSolver
 from ._lens import lens_fields, Where
 from ._lyapunov import lyapunov_spectrum
+from ._misc.custom_types import Array, Float, Int
+from ._misc.repr import pretty_repr
+from ._misc.user_warning import warn_user
 from ._params import field_names, WheelsetParams
 from ._poincare import _run_section
-from ._repr import pretty_repr
 from ._solution import RESULTS
-from ._user_warning import warn_user
 
 
 _DIRECTIONS = ("up", "down", "independent")

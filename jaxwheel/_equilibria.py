@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ._contact import creep_forces
-from ._custom_types import Scalar, State
+from ._misc.custom_types import Scalar, State
 from ._params import check_params, WheelsetParams
 
 

@@ -3,8 +3,8 @@
 import jax.numpy as jnp
 
 from ._coefficients import _coefficients
-from ._custom_types import ArrayLike, Scalar
-from ._elementary import exp_nonpositive
+from ._misc.custom_types import ArrayLike, Scalar
+from ._misc.elementary import exp_nonpositive
 from ._params import WheelsetParams
 
 

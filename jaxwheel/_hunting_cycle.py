@@ -26,11 +26,11 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Complex
 
-from ._autodiff import leaf_basis, tangent_vector, value_and_columns
-from ._custom_types import Array, ArrayLike, Bool, Float, Int
+from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
+from ._misc.repr import pretty_repr
 from ._params import check_params, WheelsetParams
 from ._poincare import _run_section
-from ._repr import pretty_repr
 from ._shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
 
 

@@ -42,9 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coefficients import Coefficients
-from ._elementary import inverse_root
+from ._misc.elementary import inverse_root
+from ._misc.repr import pretty_repr
 from ._params import WheelsetParams
-from ._repr import pretty_repr
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 

@@ -14,8 +14,8 @@ import jax.numpy as jnp
 
 from ._coefficients import _coefficients
 from ._contact import creep_forces, creep_forces_parts
-from ._custom_types import ArrayLike, IntScalar, Scalar, State
 from ._friction import friction_magnitude
+from ._misc.custom_types import ArrayLike, IntScalar, Scalar, State
 from ._params import WheelsetParams
 
 

@@ -8,8 +8,8 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 
 import jax.numpy as jnp
 
-from ._custom_types import Array, ArrayLike, Float, Scalar
 from ._integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
+from ._misc.custom_types import Array, ArrayLike, Float, Scalar
 from ._params import WheelsetParams
 from ._simulate import (
     _check_positive_int,

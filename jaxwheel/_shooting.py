@@ -40,10 +40,10 @@ import jax.tree_util as jtu
 import numpy as np
 
 from ._coefficients import Coefficients
-from ._custom_types import Array, Bool, Float, Int
 from ._integrate import _Options, EventDrivenSolver, run_lanes
+from ._misc.custom_types import Array, Bool, Float, Int
+from ._misc.repr import pretty_repr
 from ._poincare import section_state
-from ._repr import pretty_repr
 from ._simulate import broadcast_inputs
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coefficients import Coefficients
-from ._custom_types import ArrayLike, Float
 from ._integrate import _Options, EventDrivenSolver, run_lanes
+from ._misc.custom_types import ArrayLike, Float
 from ._params import check_params, WheelsetParams
 from ._solution import RESULTS, Stats, Trajectory
 from ._system import AbstractFilippovSystem, WheelsetSystem

@@ -2,9 +2,9 @@
 
 import equinox as eqx
 
-from ._custom_types import Array, Float, Int
+from ._misc.custom_types import Array, Float, Int
+from ._misc.repr import pretty_repr
 from ._model import Mode, SigmaKind
-from ._repr import pretty_repr
 
 
 class RESULTS(eqx.Enumeration):

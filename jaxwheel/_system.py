@@ -25,8 +25,8 @@ import jax.numpy as jnp
 
 from ._coefficients import Coefficients
 from ._contact import creep_forces_parts
+from ._misc.repr import pretty_repr
 from ._model import mode_field_parts, SigmaKind
-from ._repr import pretty_repr
 
 
 @pretty_repr

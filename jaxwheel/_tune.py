@@ -44,12 +44,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import _optimize as opt
-from ._custom_types import Array, Bool, Float, Int
 from ._lens import lens_fields, Where
+from ._misc.custom_types import Array, Bool, Float, Int
+from ._misc.repr import pretty_repr
+from ._misc.user_warning import warn_user
 from ._objectives import AbstractObjective
 from ._params import check_params, WheelsetParams
-from ._repr import pretty_repr
-from ._user_warning import warn_user
 
 
 @pretty_repr

@@ -1,4 +1,5 @@
-"""The persistent compilation cache jaxwheel turns on at import (jaxwheel/_cache.py).
+"""The persistent compilation cache jaxwheel turns on at import
+(jaxwheel/_misc/cache.py).
 
 What is checked is JAX's own record of the cache (its `jax.monitoring` events and the
 files in the directory), not wall-clock times, so a loaded machine cannot make it
@@ -14,7 +15,7 @@ import sys
 import jax
 
 import jaxwheel as jw
-from jaxwheel._cache import default_cache_dir, enable_compilation_cache
+from jaxwheel._misc.cache import default_cache_dir, enable_compilation_cache
 
 
 def test_default_directory_and_switches(monkeypatch, tmp_path):

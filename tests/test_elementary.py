@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwheel._elementary import exp_nonpositive, inverse_root
 from jaxwheel._integrate import _dense_coefficients, _dense_weights, _horner
+from jaxwheel._misc.elementary import exp_nonpositive, inverse_root
 
 
 EPS = np.finfo(np.float64).eps

@@ -1,4 +1,4 @@
-"""Parameters and results print their values (jaxwheel/_repr.py).
+"""Parameters and results print their values (jaxwheel/_misc/repr.py).
 
 The printed numbers are read back and compared with the Module's own leaves, so a
 repr that drops, rounds badly or mislabels a value fails. Most tests build results by
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-from jaxwheel._repr import pformat
+from jaxwheel._misc.repr import pformat
 
 
 def _field(text: str, name: str) -> str:

@@ -15,7 +15,7 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
-from ._custom_types import Array, ArrayLike
+from .custom_types import Array, ArrayLike
 
 
 _LOG2E = 1.4426950408889634
