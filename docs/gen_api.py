@@ -43,11 +43,11 @@ OTHER = "Other"
 # module an object is defined in -> area; the order of the keys orders the entries
 # inside an area (then source order within a module).
 MODULE_AREAS = {
-    "jaxwheel._params": "Parameters & model",
-    "jaxwheel._model": "Parameters & model",
-    "jaxwheel._contact": "Parameters & model",
-    "jaxwheel._friction": "Parameters & model",
-    "jaxwheel._coefficients": "Parameters & model",
+    "jaxwheel._wheelset.params": "Parameters & model",
+    "jaxwheel._wheelset.model": "Parameters & model",
+    "jaxwheel._wheelset.contact": "Parameters & model",
+    "jaxwheel._wheelset.friction": "Parameters & model",
+    "jaxwheel._wheelset.coefficients": "Parameters & model",
     "jaxwheel._system": "Parameters & model",
     "jaxwheel._equilibria": "Stationary states & Hopf",
     "jaxwheel._stationary": "Stationary states & Hopf",

@@ -22,12 +22,6 @@ from ._classify import (  # noqa: E402
     classify_points as classify_points,
     Symmetry as Symmetry,
 )
-from ._contact import (  # noqa: E402
-    creep_force_ratio as creep_force_ratio,
-    creep_forces as creep_forces,
-    creepages as creepages,
-    resultant_creep_force as resultant_creep_force,
-)
 from ._continuation import (  # noqa: E402
     AbstractBranch as AbstractBranch,
     AbstractContinuationAlgorithm as AbstractContinuationAlgorithm,
@@ -55,7 +49,6 @@ from ._equilibria import (  # noqa: E402
     boundary_yaw as boundary_yaw,
     stuck_set as stuck_set,
 )
-from ._friction import friction_magnitude as friction_magnitude  # noqa: E402
 from ._hopf import (  # noqa: E402
     boundary_hopf as boundary_hopf,
     boundary_hopf_function as boundary_hopf_function,
@@ -100,18 +93,6 @@ from ._lyapunov_coefficient import (  # noqa: E402
     first_lyapunov_coefficient as first_lyapunov_coefficient,
     LyapunovCoefficient as LyapunovCoefficient,
 )
-from ._model import (  # noqa: E402
-    classify_on_sigma as classify_on_sigma,
-    f_minus as f_minus,
-    f_plus as f_plus,
-    lateral_force as lateral_force,
-    Mode as Mode,
-    mode_field as mode_field,
-    sigma_mode as sigma_mode,
-    SigmaKind as SigmaKind,
-    stick_field as stick_field,
-    switching_function as switching_function,
-)
 from ._objectives import (  # noqa: E402
     AbstractObjective as AbstractObjective,
     CycleAmplitude as CycleAmplitude,
@@ -121,13 +102,6 @@ from ._objectives import (  # noqa: E402
     NonlinearCriticalSpeed as NonlinearCriticalSpeed,
     objective_by_name as objective_by_name,
     RMSResponse as RMSResponse,
-)
-from ._params import (  # noqa: E402
-    broadcast_params as broadcast_params,
-    check_params as check_params,
-    field_names as field_names,
-    stack_params as stack_params,
-    WheelsetParams as WheelsetParams,
 )
 from ._periodic import (  # noqa: E402
     continue_cycles as continue_cycles,
@@ -172,6 +146,32 @@ from ._tune import (  # noqa: E402
     Constraint as Constraint,
     tune as tune,
     TuneResult as TuneResult,
+)
+from ._wheelset.contact import (  # noqa: E402
+    creep_force_ratio as creep_force_ratio,
+    creep_forces as creep_forces,
+    creepages as creepages,
+    resultant_creep_force as resultant_creep_force,
+)
+from ._wheelset.friction import friction_magnitude as friction_magnitude  # noqa: E402
+from ._wheelset.model import (  # noqa: E402
+    classify_on_sigma as classify_on_sigma,
+    f_minus as f_minus,
+    f_plus as f_plus,
+    lateral_force as lateral_force,
+    Mode as Mode,
+    mode_field as mode_field,
+    sigma_mode as sigma_mode,
+    SigmaKind as SigmaKind,
+    stick_field as stick_field,
+    switching_function as switching_function,
+)
+from ._wheelset.params import (  # noqa: E402
+    broadcast_params as broadcast_params,
+    check_params as check_params,
+    field_names as field_names,
+    stack_params as stack_params,
+    WheelsetParams as WheelsetParams,
 )
 
 

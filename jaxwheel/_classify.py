@@ -45,10 +45,10 @@ from jaxtyping import Complex
 from ._integrate import EventDrivenSolver
 from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from ._misc.repr import pretty_repr
-from ._params import field_names, WheelsetParams
 from ._poincare import poincare
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem
+from ._wheelset.params import field_names, WheelsetParams
 
 
 # Section points of a converged wheelset cycle scatter by up to ~100 rtol relative

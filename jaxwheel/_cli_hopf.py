@@ -20,7 +20,10 @@ from ._hopf import (
     sign_changes,
 )
 from ._lyapunov_coefficient import criticality
-from ._params import parse_sets as parse_sets, WheelsetParams  # (tests import it here)
+from ._wheelset.params import (  # (tests import it here)
+    parse_sets as parse_sets,
+    WheelsetParams,
+)
 from .cli import (
     CommandError,
     FAILED,

@@ -102,8 +102,8 @@ def _parse_constraints(items):
     `hopf`, ...), a field, or a difference of two fields (`static_friction-
     kinetic_friction`)."""
     from ._objectives import objective_by_name
-    from ._params import field_names
     from ._tune import Constraint
+    from ._wheelset.params import field_names
 
     out = []
     for item in items or []:

@@ -55,7 +55,6 @@ from ._hopf import boundary_hopf
 from ._lens import as_lens, lens_fields, Where
 from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._misc.repr import pretty_repr
-from ._params import check_params, WheelsetParams
 from ._poincare import _run_section, section_state
 from ._shooting import (
     _Z,
@@ -67,6 +66,7 @@ from ._shooting import (
     Shooting,
 )
 from ._system import AbstractFilippovSystem
+from ._wheelset.params import check_params, WheelsetParams
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched

@@ -49,9 +49,9 @@ from ._lyapunov import lyapunov_spectrum
 from ._misc.custom_types import Array, Float, Int
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
-from ._params import field_names, WheelsetParams
 from ._poincare import _run_section
 from ._solution import RESULTS
+from ._wheelset.params import field_names, WheelsetParams
 
 
 _DIRECTIONS = ("up", "down", "independent")

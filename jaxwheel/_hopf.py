@@ -30,8 +30,8 @@ from ._continuation import lens_mask, set_by_mask
 from ._lens import as_lens, Where
 from ._lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficient
 from ._misc.repr import pretty_repr
-from ._model import mode_field
-from ._params import check_params, WheelsetParams
+from ._wheelset.model import mode_field
+from ._wheelset.params import check_params, WheelsetParams
 
 
 _NUM_SEARCH = 64  # grid points of the sign-change search for the Newton guess

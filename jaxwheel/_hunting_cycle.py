@@ -29,9 +29,9 @@ from jaxtyping import Complex
 from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from ._misc.repr import pretty_repr
-from ._params import check_params, WheelsetParams
 from ._poincare import _run_section
 from ._shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
+from ._wheelset.params import check_params, WheelsetParams
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)

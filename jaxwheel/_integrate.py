@@ -41,12 +41,12 @@ import jax.lax as lax
 import jax.numpy as jnp
 import numpy as np
 
-from ._coefficients import Coefficients
 from ._misc.elementary import inverse_root
 from ._misc.repr import pretty_repr
-from ._params import WheelsetParams
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._wheelset.coefficients import Coefficients
+from ._wheelset.params import WheelsetParams
 
 
 @pretty_repr

@@ -42,10 +42,10 @@ from ._integrate import EventDrivenSolver
 from ._misc.custom_types import Array, ArrayLike, Bool, Float
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
-from ._params import WheelsetParams
 from ._simulate import as_results, broadcast_inputs, maybe_throw, simulate
 from ._solution import RESULTS
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._wheelset.params import WheelsetParams
 
 
 Flow = Callable[[Array, float], Array]

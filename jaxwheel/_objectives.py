@@ -19,9 +19,9 @@ from ._hopf import boundary_hopf, HopfResult
 from ._hunting_cycle import hunting_cycle
 from ._misc.custom_types import Array, Bool, Float
 from ._misc.repr import pretty_repr
-from ._params import WheelsetParams
 from ._periodic import Shooting
 from ._response import Quantity, rms_response
+from ._wheelset.params import WheelsetParams
 
 
 @pretty_repr

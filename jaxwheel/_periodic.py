@@ -70,7 +70,6 @@ from ._hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
 from ._lens import as_lens, Where
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
-from ._params import check_params, WheelsetParams
 from ._poincare import section_state
 from ._shooting import (
     _Run,
@@ -84,6 +83,7 @@ from ._shooting import (
     system_of as _system,
 )
 from ._system import AbstractFilippovSystem
+from ._wheelset.params import check_params, WheelsetParams
 
 
 def _speed(p):

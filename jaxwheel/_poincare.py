@@ -10,7 +10,6 @@ import jax.numpy as jnp
 
 from ._integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
 from ._misc.custom_types import Array, ArrayLike, Float, Scalar
-from ._params import WheelsetParams
 from ._simulate import (
     _check_positive_int,
     _check_state,
@@ -22,6 +21,7 @@ from ._simulate import (
     maybe_throw,
 )
 from ._solution import RESULTS, Section
+from ._wheelset.params import WheelsetParams
 
 
 _MAX_TIME = RESULTS.max_time_reached._value

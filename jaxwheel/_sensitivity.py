@@ -18,7 +18,7 @@ import numpy as np
 from ._misc.custom_types import Array, Bool, Float
 from ._misc.repr import pretty_repr
 from ._objectives import AbstractObjective
-from ._params import check_params, field_names, WheelsetParams
+from ._wheelset.params import check_params, field_names, WheelsetParams
 
 
 @pretty_repr

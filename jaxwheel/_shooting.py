@@ -39,13 +39,13 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._coefficients import Coefficients
 from ._integrate import _Options, EventDrivenSolver, run_lanes
 from ._misc.custom_types import Array, Bool, Float, Int
 from ._misc.repr import pretty_repr
 from ._poincare import section_state
 from ._simulate import broadcast_inputs
 from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from ._wheelset.coefficients import Coefficients
 
 
 _Z = np.array([0, 2, 3])  # the section coordinates in the state

@@ -5,12 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._coefficients import Coefficients
 from ._integrate import _Options, EventDrivenSolver, run_lanes
 from ._misc.custom_types import ArrayLike, Float
-from ._params import check_params, WheelsetParams
 from ._solution import RESULTS, Stats, Trajectory
 from ._system import AbstractFilippovSystem, WheelsetSystem
+from ._wheelset.coefficients import Coefficients
+from ._wheelset.params import check_params, WheelsetParams
 
 
 # Outside these the error estimate means nothing: below, rounding dominates the

@@ -19,8 +19,8 @@ from ._equilibria import boundary_equilibria
 from ._hopf import _jacobians_at, _sorted_eigenvalues
 from ._lens import as_lens, Where
 from ._misc.repr import pretty_repr
-from ._model import mode_field
-from ._params import WheelsetParams
+from ._wheelset.model import mode_field
+from ._wheelset.params import WheelsetParams
 
 
 def _speed(p):

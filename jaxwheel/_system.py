@@ -23,10 +23,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._coefficients import Coefficients
-from ._contact import creep_forces_parts
 from ._misc.repr import pretty_repr
-from ._model import mode_field_parts, SigmaKind
+from ._wheelset.coefficients import Coefficients
+from ._wheelset.contact import creep_forces_parts
+from ._wheelset.model import mode_field_parts, SigmaKind
 
 
 @pretty_repr
@@ -197,13 +197,13 @@ class WheelsetSystem(AbstractFilippovSystem):
     **Fields:**
 
     - `coefficients`: the parameters as the equations of motion use them, a
-        `Coefficients` made by `Coefficients.of(params)` (in `jaxwheel._coefficients`,
-        not exported).
+        `Coefficients` made by `Coefficients.of(params)` (in
+        `jaxwheel._wheelset.coefficients`, not exported).
 
     **Example:**
 
     ```python
-    from jaxwheel._coefficients import Coefficients
+    from jaxwheel._wheelset.coefficients import Coefficients
     p = jw.WheelsetParams(speed=50.0)
     system = jw.WheelsetSystem(Coefficients.of(p))
     x = tuple(jnp.array(c) for c in (0.01, 0.0, 0.0, 0.0))

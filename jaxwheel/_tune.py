@@ -49,7 +49,7 @@ from ._misc.custom_types import Array, Bool, Float, Int
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
 from ._objectives import AbstractObjective
-from ._params import check_params, WheelsetParams
+from ._wheelset.params import check_params, WheelsetParams
 
 
 @pretty_repr

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from ._params import field_names, parse_sets as _parse_sets, WheelsetParams
+from ._wheelset.params import field_names, parse_sets as _parse_sets, WheelsetParams
 
 
 USAGE = 2  # exit status of a usage error (as argparse's own)

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, HealthCheck, settings, strategies as st
 
 import jaxwheel as jw
-from jaxwheel._coefficients import Coefficients
 from jaxwheel._integrate import _Options, EventDrivenSolver, run_lanes
 from jaxwheel._system import filippov_rule
+from jaxwheel._wheelset.coefficients import Coefficients
 
 
 F_S = 1200.0  # the default static friction, the stick bound [N]

@@ -12,11 +12,11 @@ import enum
 
 import jax.numpy as jnp
 
-from ._coefficients import _coefficients
-from ._contact import creep_forces, creep_forces_parts
-from ._friction import friction_magnitude
-from ._misc.custom_types import ArrayLike, IntScalar, Scalar, State
-from ._params import WheelsetParams
+from .._misc.custom_types import ArrayLike, IntScalar, Scalar, State
+from .coefficients import _coefficients
+from .contact import creep_forces, creep_forces_parts
+from .friction import friction_magnitude
+from .params import WheelsetParams
 
 
 class Mode(enum.IntEnum):

@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._misc.custom_types import Array, ScalarLike
-from ._misc.repr import pretty_repr
+from .._misc.custom_types import Array, ScalarLike
+from .._misc.repr import pretty_repr
 
 
 def _as_float(x):

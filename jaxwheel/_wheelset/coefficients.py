@@ -2,8 +2,8 @@
 
 import equinox as eqx
 
-from ._misc.custom_types import Array
-from ._params import WheelsetParams
+from .._misc.custom_types import Array
+from .params import WheelsetParams
 
 
 class Coefficients(eqx.Module):

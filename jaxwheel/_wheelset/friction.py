@@ -2,10 +2,10 @@
 
 import jax.numpy as jnp
 
-from ._coefficients import _coefficients
-from ._misc.custom_types import ArrayLike, Scalar
-from ._misc.elementary import exp_nonpositive
-from ._params import WheelsetParams
+from .._misc.custom_types import ArrayLike, Scalar
+from .._misc.elementary import exp_nonpositive
+from .coefficients import _coefficients
+from .params import WheelsetParams
 
 
 def sech(z: ArrayLike) -> Scalar:

@@ -2,9 +2,9 @@
 
 import jax.numpy as jnp
 
-from ._coefficients import _coefficients, Coefficients
-from ._misc.custom_types import Array, Scalar, State
-from ._params import WheelsetParams
+from .._misc.custom_types import Array, Scalar, State
+from .coefficients import _coefficients, Coefficients
+from .params import WheelsetParams
 
 
 _SATURATION_U = 3.0  # u = C xi_R / (mu N) at which the cubic law reaches mu N
