@@ -44,6 +44,29 @@ from ._diagram import (  # noqa: E402
     classify_diagram as classify_diagram,
     diagram as diagram,
 )
+from ._engine.integrate import (  # noqa: E402
+    EventDrivenSolver as EventDrivenSolver,
+    GeneralSection as GeneralSection,
+    initial_mode as initial_mode,
+)
+from ._engine.poincare import (  # noqa: E402
+    poincare as poincare,
+    return_map as return_map,
+    section_coordinates as section_coordinates,
+    section_state as section_state,
+)
+from ._engine.simulate import simulate as simulate  # noqa: E402
+from ._engine.solution import (  # noqa: E402
+    RESULTS as RESULTS,
+    Section as Section,
+    Stats as Stats,
+    Trajectory as Trajectory,
+)
+from ._engine.sweep import sweep as sweep  # noqa: E402
+from ._engine.system import (  # noqa: E402
+    AbstractFilippovSystem as AbstractFilippovSystem,
+    WheelsetSystem as WheelsetSystem,
+)
 from ._equilibria import (  # noqa: E402
     boundary_equilibria as boundary_equilibria,
     boundary_yaw as boundary_yaw,
@@ -69,11 +92,6 @@ from ._hopf import (  # noqa: E402
 from ._hunting_cycle import (  # noqa: E402
     hunting_cycle as hunting_cycle,
     HuntingCycle as HuntingCycle,
-)
-from ._integrate import (  # noqa: E402
-    EventDrivenSolver as EventDrivenSolver,
-    GeneralSection as GeneralSection,
-    initial_mode as initial_mode,
 )
 from ._lens import (  # noqa: E402
     as_lens as as_lens,
@@ -114,33 +132,15 @@ from ._periodic import (  # noqa: E402
     ShootingResult as ShootingResult,
     switch_branch as switch_branch,
 )
-from ._poincare import (  # noqa: E402
-    poincare as poincare,
-    return_map as return_map,
-    section_coordinates as section_coordinates,
-    section_state as section_state,
-)
 from ._response import Response as Response, rms_response as rms_response  # noqa: E402
 from ._sensitivity import (  # noqa: E402
     Sensitivity as Sensitivity,
     sensitivity as sensitivity,
 )
-from ._simulate import simulate as simulate  # noqa: E402
-from ._solution import (  # noqa: E402
-    RESULTS as RESULTS,
-    Section as Section,
-    Stats as Stats,
-    Trajectory as Trajectory,
-)
 from ._stationary import (  # noqa: E402
     boundary_branch as boundary_branch,
     stationary_set as stationary_set,
     StationarySet as StationarySet,
-)
-from ._sweep import sweep as sweep  # noqa: E402
-from ._system import (  # noqa: E402
-    AbstractFilippovSystem as AbstractFilippovSystem,
-    WheelsetSystem as WheelsetSystem,
 )
 from ._tune import (  # noqa: E402
     Constraint as Constraint,

@@ -42,12 +42,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Complex
 
-from ._integrate import EventDrivenSolver
+from ._engine.integrate import EventDrivenSolver
+from ._engine.poincare import poincare
+from ._engine.solution import RESULTS
+from ._engine.system import AbstractFilippovSystem
 from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from ._misc.repr import pretty_repr
-from ._poincare import poincare
-from ._solution import RESULTS
-from ._system import AbstractFilippovSystem
 from ._wheelset.params import field_names, WheelsetParams
 
 

@@ -43,14 +43,14 @@ from ._classify import (
     Symmetry,
     wheelset_thresholds,
 )
-from ._integrate import EventDrivenSolver
+from ._engine.integrate import EventDrivenSolver
+from ._engine.poincare import _run_section
+from ._engine.solution import RESULTS
 from ._lens import lens_fields, Where
 from ._lyapunov import lyapunov_spectrum
 from ._misc.custom_types import Array, Float, Int
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
-from ._poincare import _run_section
-from ._solution import RESULTS
 from ._wheelset.params import field_names, WheelsetParams
 
 

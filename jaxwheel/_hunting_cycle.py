@@ -26,10 +26,10 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Complex
 
+from ._engine.poincare import _run_section
 from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from ._misc.repr import pretty_repr
-from ._poincare import _run_section
 from ._shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
 from ._wheelset.params import check_params, WheelsetParams
 

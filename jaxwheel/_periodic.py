@@ -66,11 +66,12 @@ from ._continuation import (
     ContinuationStop,
     SpecialPoint,
 )
+from ._engine.poincare import section_state
+from ._engine.system import AbstractFilippovSystem
 from ._hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
 from ._lens import as_lens, Where
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
-from ._poincare import section_state
 from ._shooting import (
     _Run,
     _Z,
@@ -82,7 +83,6 @@ from ._shooting import (
     ShootingResult,
     system_of as _system,
 )
-from ._system import AbstractFilippovSystem
 from ._wheelset.params import check_params, WheelsetParams
 
 

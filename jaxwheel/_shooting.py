@@ -39,12 +39,12 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._integrate import _Options, EventDrivenSolver, run_lanes
+from ._engine.integrate import _Options, EventDrivenSolver, run_lanes
+from ._engine.poincare import section_state
+from ._engine.simulate import broadcast_inputs
+from ._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from ._misc.custom_types import Array, Bool, Float, Int
 from ._misc.repr import pretty_repr
-from ._poincare import section_state
-from ._simulate import broadcast_inputs
-from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from ._wheelset.coefficients import Coefficients
 
 

@@ -228,7 +228,7 @@ def finite_float(text: str) -> float:
 
 def result_names() -> dict[int, str]:
     """`{code: name}` of [`jaxwheel.RESULTS`][]."""
-    from ._solution import RESULTS
+    from ._engine.solution import RESULTS
 
     return {int(item._value): name for name, item in RESULTS._name_to_item.items()}
 
@@ -373,7 +373,7 @@ def _cmd_equilibria(args):
 
 
 def _cmd_section(args):
-    from ._poincare import poincare
+    from ._engine.poincare import poincare
 
     params = make_params(args)
     x0 = parse_state(args.x0)

@@ -15,7 +15,7 @@ import pytest
 import scipy_reference as ref
 
 import jaxwheel as jw
-import jaxwheel._integrate as integrate
+import jaxwheel._engine.integrate as integrate
 
 
 DATA = pathlib.Path(__file__).parent / "data"

@@ -41,12 +41,12 @@ import jax.lax as lax
 import jax.numpy as jnp
 import numpy as np
 
-from ._misc.elementary import inverse_root
-from ._misc.repr import pretty_repr
-from ._solution import RESULTS
-from ._system import AbstractFilippovSystem, start_mode, WheelsetSystem
-from ._wheelset.coefficients import Coefficients
-from ._wheelset.params import WheelsetParams
+from .._misc.elementary import inverse_root
+from .._misc.repr import pretty_repr
+from .._wheelset.coefficients import Coefficients
+from .._wheelset.params import WheelsetParams
+from .solution import RESULTS
+from .system import AbstractFilippovSystem, start_mode, WheelsetSystem
 
 
 @pretty_repr

@@ -5,12 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._integrate import _Options, EventDrivenSolver, run_lanes
-from ._misc.custom_types import ArrayLike, Float
-from ._solution import RESULTS, Stats, Trajectory
-from ._system import AbstractFilippovSystem, WheelsetSystem
-from ._wheelset.coefficients import Coefficients
-from ._wheelset.params import check_params, WheelsetParams
+from .._misc.custom_types import ArrayLike, Float
+from .._wheelset.coefficients import Coefficients
+from .._wheelset.params import check_params, WheelsetParams
+from .integrate import _Options, EventDrivenSolver, run_lanes
+from .solution import RESULTS, Stats, Trajectory
+from .system import AbstractFilippovSystem, WheelsetSystem
 
 
 # Outside these the error estimate means nothing: below, rounding dominates the

@@ -23,10 +23,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._misc.repr import pretty_repr
-from ._wheelset.coefficients import Coefficients
-from ._wheelset.contact import creep_forces_parts
-from ._wheelset.model import mode_field_parts, SigmaKind
+from .._misc.repr import pretty_repr
+from .._wheelset.coefficients import Coefficients
+from .._wheelset.contact import creep_forces_parts
+from .._wheelset.model import mode_field_parts, SigmaKind
 
 
 @pretty_repr

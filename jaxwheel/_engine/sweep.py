@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._wheelset.params import WheelsetParams
+from .._wheelset.params import WheelsetParams
 
 
 def sweep(

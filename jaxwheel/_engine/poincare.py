@@ -8,9 +8,10 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 
 import jax.numpy as jnp
 
-from ._integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
-from ._misc.custom_types import Array, ArrayLike, Float, Scalar
-from ._simulate import (
+from .._misc.custom_types import Array, ArrayLike, Float, Scalar
+from .._wheelset.params import WheelsetParams
+from .integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
+from .simulate import (
     _check_positive_int,
     _check_state,
     _check_time,
@@ -20,8 +21,7 @@ from ._simulate import (
     lane_stats,
     maybe_throw,
 )
-from ._solution import RESULTS, Section
-from ._wheelset.params import WheelsetParams
+from .solution import RESULTS, Section
 
 
 _MAX_TIME = RESULTS.max_time_reached._value
