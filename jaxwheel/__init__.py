@@ -22,7 +22,7 @@ from ._classify import (  # noqa: E402
     classify_points as classify_points,
     Symmetry as Symmetry,
 )
-from ._continuation import (  # noqa: E402
+from ._continuation.continuation import (  # noqa: E402
     AbstractBranch as AbstractBranch,
     AbstractContinuationAlgorithm as AbstractContinuationAlgorithm,
     bifurcation_name as bifurcation_name,
@@ -32,6 +32,10 @@ from ._continuation import (  # noqa: E402
     hopf_test_function as hopf_test_function,
     PseudoArclength as PseudoArclength,
     SpecialPoint as SpecialPoint,
+)
+from ._continuation.lens import (  # noqa: E402
+    as_lens as as_lens,
+    lens_fields as lens_fields,
 )
 from ._critical import (  # noqa: E402
     critical_speed as critical_speed,
@@ -92,10 +96,6 @@ from ._hopf import (  # noqa: E402
 from ._hunting_cycle import (  # noqa: E402
     hunting_cycle as hunting_cycle,
     HuntingCycle as HuntingCycle,
-)
-from ._lens import (  # noqa: E402
-    as_lens as as_lens,
-    lens_fields as lens_fields,
 )
 from ._lyapunov import (  # noqa: E402
     FilippovFlow as FilippovFlow,

@@ -51,10 +51,10 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Complex, Float, Int
 
+from ._continuation.lens import as_lens, lens_fields, Where
 from ._engine.poincare import _run_section, section_state
 from ._engine.system import AbstractFilippovSystem
 from ._hopf import boundary_hopf
-from ._lens import as_lens, lens_fields, Where
 from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._misc.repr import pretty_repr
 from ._shooting import (

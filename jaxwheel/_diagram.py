@@ -43,10 +43,10 @@ from ._classify import (
     Symmetry,
     wheelset_thresholds,
 )
+from ._continuation.lens import lens_fields, Where
 from ._engine.integrate import EventDrivenSolver
 from ._engine.poincare import _run_section
 from ._engine.solution import RESULTS
-from ._lens import lens_fields, Where
 from ._lyapunov import lyapunov_spectrum
 from ._misc.custom_types import Array, Float, Int
 from ._misc.repr import pretty_repr

@@ -58,7 +58,7 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
-from ._continuation import (
+from ._continuation.continuation import (
     _as_float,
     AbstractBranch,
     AbstractContinuationAlgorithm,
@@ -66,10 +66,10 @@ from ._continuation import (
     ContinuationStop,
     SpecialPoint,
 )
+from ._continuation.lens import as_lens, Where
 from ._engine.poincare import section_state
 from ._engine.system import AbstractFilippovSystem
 from ._hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
-from ._lens import as_lens, Where
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user
 from ._shooting import (

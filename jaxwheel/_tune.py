@@ -44,7 +44,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import _optimize as opt
-from ._lens import lens_fields, Where
+from ._continuation.lens import lens_fields, Where
 from ._misc.custom_types import Array, Bool, Float, Int
 from ._misc.repr import pretty_repr
 from ._misc.user_warning import warn_user

@@ -5,7 +5,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ._continuation import Branch, SpecialPoint
+from ._continuation.continuation import Branch, SpecialPoint
 from ._critical import CriticalSpeed, CriticalSpeedResult
 from ._hopf import HopfSweep, sign_changes
 

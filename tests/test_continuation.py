@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw  # noqa: F401  (enables x64)
-from jaxwheel._continuation import (
+from jaxwheel._continuation.continuation import (
     continuation,
     ContinuationStop,
     hopf_test_function,

@@ -20,7 +20,7 @@ from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 
 import jaxwheel as jw
 from jaxwheel._cli_periodic import register
-from jaxwheel._continuation import SpecialPoint
+from jaxwheel._continuation.continuation import SpecialPoint
 from jaxwheel._critical import critical_speed
 from jaxwheel._periodic import (
     _prepare,

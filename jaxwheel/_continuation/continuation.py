@@ -22,8 +22,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int, PyTree
 
-from ._lens import as_lens, Where
-from ._misc.repr import pretty_repr
+from .._misc.repr import pretty_repr
+from .lens import as_lens, Where
 
 
 Field = Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]]
