@@ -71,28 +71,6 @@ from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
 )
-from ._equilibria import (  # noqa: E402
-    boundary_equilibria as boundary_equilibria,
-    boundary_yaw as boundary_yaw,
-    stuck_set as stuck_set,
-)
-from ._hopf import (  # noqa: E402
-    boundary_hopf as boundary_hopf,
-    boundary_hopf_function as boundary_hopf_function,
-    boundary_jacobians as boundary_jacobians,
-    boundary_lyapunov_coefficient as boundary_lyapunov_coefficient,
-    BoundaryHopf as BoundaryHopf,
-    conicity_study as conicity_study,
-    critical_eigenvalue as critical_eigenvalue,
-    friction_free_hopf as friction_free_hopf,
-    friction_free_params as friction_free_params,
-    hopf_sweep as hopf_sweep,
-    HopfPoint as HopfPoint,
-    HopfResult as HopfResult,
-    HopfSweep as HopfSweep,
-    sign_changes as sign_changes,
-    smooth_hopf as smooth_hopf,
-)
 from ._hunting_cycle import (  # noqa: E402
     hunting_cycle as hunting_cycle,
     HuntingCycle as HuntingCycle,
@@ -105,11 +83,6 @@ from ._lyapunov import (  # noqa: E402
     LargestExponent as LargestExponent,
     lyapunov_spectrum as lyapunov_spectrum,
     LyapunovSpectrum as LyapunovSpectrum,
-)
-from ._lyapunov_coefficient import (  # noqa: E402
-    criticality as criticality,
-    first_lyapunov_coefficient as first_lyapunov_coefficient,
-    LyapunovCoefficient as LyapunovCoefficient,
 )
 from ._objectives import (  # noqa: E402
     AbstractObjective as AbstractObjective,
@@ -137,7 +110,34 @@ from ._sensitivity import (  # noqa: E402
     Sensitivity as Sensitivity,
     sensitivity as sensitivity,
 )
-from ._stationary import (  # noqa: E402
+from ._stationary.equilibria import (  # noqa: E402
+    boundary_equilibria as boundary_equilibria,
+    boundary_yaw as boundary_yaw,
+    stuck_set as stuck_set,
+)
+from ._stationary.hopf import (  # noqa: E402
+    boundary_hopf as boundary_hopf,
+    boundary_hopf_function as boundary_hopf_function,
+    boundary_jacobians as boundary_jacobians,
+    boundary_lyapunov_coefficient as boundary_lyapunov_coefficient,
+    BoundaryHopf as BoundaryHopf,
+    conicity_study as conicity_study,
+    critical_eigenvalue as critical_eigenvalue,
+    friction_free_hopf as friction_free_hopf,
+    friction_free_params as friction_free_params,
+    hopf_sweep as hopf_sweep,
+    HopfPoint as HopfPoint,
+    HopfResult as HopfResult,
+    HopfSweep as HopfSweep,
+    sign_changes as sign_changes,
+    smooth_hopf as smooth_hopf,
+)
+from ._stationary.lyapunov_coefficient import (  # noqa: E402
+    criticality as criticality,
+    first_lyapunov_coefficient as first_lyapunov_coefficient,
+    LyapunovCoefficient as LyapunovCoefficient,
+)
+from ._stationary.states import (  # noqa: E402
     boundary_branch as boundary_branch,
     stationary_set as stationary_set,
     StationarySet as StationarySet,

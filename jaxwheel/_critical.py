@@ -54,7 +54,6 @@ from jaxtyping import Array, ArrayLike, Complex, Float, Int
 from ._continuation.lens import as_lens, lens_fields, Where
 from ._engine.poincare import _run_section, section_state
 from ._engine.system import AbstractFilippovSystem
-from ._hopf import boundary_hopf
 from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from ._misc.repr import pretty_repr
 from ._shooting import (
@@ -66,6 +65,7 @@ from ._shooting import (
     NewtonSolution,
     Shooting,
 )
+from ._stationary.hopf import boundary_hopf
 from ._wheelset.params import check_params, WheelsetParams
 
 

@@ -353,7 +353,7 @@ def _emit(args, payload: dict, text: str):
 
 
 def _cmd_equilibria(args):
-    from ._equilibria import boundary_equilibria
+    from ._stationary.equilibria import boundary_equilibria
 
     params = make_params(args)
     x_plus, x_minus = boundary_equilibria(params)

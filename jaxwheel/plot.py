@@ -7,7 +7,7 @@ from matplotlib.figure import Figure
 
 from ._continuation.continuation import Branch, SpecialPoint
 from ._critical import CriticalSpeed, CriticalSpeedResult
-from ._hopf import HopfSweep, sign_changes
+from ._stationary.hopf import HopfSweep, sign_changes
 
 
 _STATE_LABELS = ("$y$ [m]", r"$\dot y$ [m/s]", r"$\psi$ [rad]", r"$\dot\psi$ [rad/s]")

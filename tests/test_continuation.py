@@ -14,8 +14,8 @@ from jaxwheel._continuation.continuation import (
     PseudoArclength,
     SpecialPoint,
 )
-from jaxwheel._hopf import boundary_hopf
-from jaxwheel._stationary import boundary_branch, stationary_set
+from jaxwheel._stationary.hopf import boundary_hopf
+from jaxwheel._stationary.states import boundary_branch, stationary_set
 
 
 P = jw.WheelsetParams()

@@ -12,7 +12,7 @@ import pytest
 
 import jaxwheel as jw
 from jaxwheel._cli_hopf import parse_sets, register
-from jaxwheel._hopf import (
+from jaxwheel._stationary.hopf import (
     _boundary_equilibria,
     boundary_hopf,
     boundary_hopf_function,
@@ -25,7 +25,10 @@ from jaxwheel._hopf import (
     sign_changes,
     smooth_hopf,
 )
-from jaxwheel._lyapunov_coefficient import criticality, first_lyapunov_coefficient
+from jaxwheel._stationary.lyapunov_coefficient import (
+    criticality,
+    first_lyapunov_coefficient,
+)
 
 
 P = jw.WheelsetParams()

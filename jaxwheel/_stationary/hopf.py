@@ -26,12 +26,12 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Complex, Float, PyTree
 
-from ._continuation.continuation import lens_mask, set_by_mask
-from ._continuation.lens import as_lens, Where
-from ._lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficient
-from ._misc.repr import pretty_repr
-from ._wheelset.model import mode_field
-from ._wheelset.params import check_params, WheelsetParams
+from .._continuation.continuation import lens_mask, set_by_mask
+from .._continuation.lens import as_lens, Where
+from .._misc.repr import pretty_repr
+from .._wheelset.model import mode_field
+from .._wheelset.params import check_params, WheelsetParams
+from .lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficient
 
 
 _NUM_SEARCH = 64  # grid points of the sign-change search for the Newton guess

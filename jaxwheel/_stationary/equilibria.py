@@ -4,9 +4,9 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-from ._misc.custom_types import Scalar, State
-from ._wheelset.contact import creep_forces
-from ._wheelset.params import check_params, WheelsetParams
+from .._misc.custom_types import Scalar, State
+from .._wheelset.contact import creep_forces
+from .._wheelset.params import check_params, WheelsetParams
 
 
 def _lateral_creep_at_yaw(psi: Scalar, params: WheelsetParams) -> Scalar:

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, PyTree
 
-from ._misc.repr import pretty_repr
+from .._misc.repr import pretty_repr
 
 
 def _second_derivative(g, x, u, v):
