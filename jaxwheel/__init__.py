@@ -37,12 +37,6 @@ from ._continuation.lens import (  # noqa: E402
     as_lens as as_lens,
     lens_fields as lens_fields,
 )
-from ._critical import (  # noqa: E402
-    critical_speed as critical_speed,
-    CriticalSpeed as CriticalSpeed,
-    CriticalSpeedResult as CriticalSpeedResult,
-    FoldSearch as FoldSearch,
-)
 from ._diagram import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,
     classify_diagram as classify_diagram,
@@ -71,10 +65,6 @@ from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
 )
-from ._hunting_cycle import (  # noqa: E402
-    hunting_cycle as hunting_cycle,
-    HuntingCycle as HuntingCycle,
-)
 from ._lyapunov import (  # noqa: E402
     FilippovFlow as FilippovFlow,
     flow_largest_exponent as flow_largest_exponent,
@@ -94,7 +84,17 @@ from ._objectives import (  # noqa: E402
     objective_by_name as objective_by_name,
     RMSResponse as RMSResponse,
 )
-from ._periodic import (  # noqa: E402
+from ._periodic.critical import (  # noqa: E402
+    critical_speed as critical_speed,
+    CriticalSpeed as CriticalSpeed,
+    CriticalSpeedResult as CriticalSpeedResult,
+    FoldSearch as FoldSearch,
+)
+from ._periodic.hunting_cycle import (  # noqa: E402
+    hunting_cycle as hunting_cycle,
+    HuntingCycle as HuntingCycle,
+)
+from ._periodic.orbit import (  # noqa: E402
     continue_cycles as continue_cycles,
     CycleBranch as CycleBranch,
     CycleContinuation as CycleContinuation,

@@ -597,7 +597,7 @@ def _shoot_clusters(points, lanes, params_of, max_period, tol):
 
     **Returns:** `(decided, period, multipliers)` over the batch of `points`.
     """
-    from ._periodic import periodic_orbit, Shooting, ShootingResult
+    from ._periodic.orbit import periodic_orbit, Shooting, ShootingResult
 
     batch = points.shape[:-2]
     decided = np.zeros(batch, bool)

@@ -21,7 +21,7 @@ def _params(args):
 
 def _shooting(args):
     # the limits of every integration of the shooting (and its transient)
-    from ._periodic import Shooting
+    from ._periodic.orbit import Shooting
     from .cli import limits
 
     return Shooting(**limits(args))
@@ -52,7 +52,7 @@ def _pairs(values):
 def _run_critical(args) -> int:
     import equinox as eqx
 
-    from ._critical import critical_speed, CriticalSpeedResult, FoldSearch
+    from ._periodic.critical import critical_speed, CriticalSpeedResult, FoldSearch
     from .cli import refuse_sets
 
     refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")
@@ -108,7 +108,7 @@ def _run_critical(args) -> int:
 def _run_cycles(args) -> int:
     import equinox as eqx
 
-    from ._periodic import (
+    from ._periodic.orbit import (
         bifurcation_name,
         continue_cycles,
         CycleContinuation,

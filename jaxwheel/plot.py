@@ -6,7 +6,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ._continuation.continuation import Branch, SpecialPoint
-from ._critical import CriticalSpeed, CriticalSpeedResult
+from ._periodic.critical import CriticalSpeed, CriticalSpeedResult
 from ._stationary.hopf import HopfSweep, sign_changes
 
 
@@ -597,7 +597,7 @@ def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
     plot_cycle_branch(branch).savefig("cycles.png")
     ```
     """
-    from ._periodic import bifurcation_name
+    from ._periodic.orbit import bifurcation_name
 
     if ax is None:
         ax = Figure(figsize=(6.4, 4.4), layout="constrained").subplots()

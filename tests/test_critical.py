@@ -162,7 +162,7 @@ def test_vmap_equals_single_calls_and_no_retrace(batch):
     assert abs(width[keys.index(("conicity", 0.12))] - 0.092) < 1e-3
     assert abs(width[keys.index(("conicity", 0.3))] - 0.0057) < 1e-4
     # new parameter values reuse the compiled search
-    from jaxwheel._critical import _critical_speed
+    from jaxwheel._periodic.critical import _critical_speed
 
     size = _critical_speed._cached._cache_size()
     jw.critical_speed(P.replace(static_friction=1300.0))

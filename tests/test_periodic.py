@@ -21,8 +21,8 @@ from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 import jaxwheel as jw
 from jaxwheel._cli_periodic import register
 from jaxwheel._continuation.continuation import SpecialPoint
-from jaxwheel._critical import critical_speed
-from jaxwheel._periodic import (
+from jaxwheel._periodic.critical import critical_speed
+from jaxwheel._periodic.orbit import (
     _prepare,
     continue_cycles,
     periodic_orbit,
@@ -206,7 +206,7 @@ def test_floquet_multipliers_monodromy_and_half_map(orbit50, orbit55):
 def test_untrustworthy_multipliers_warn_and_no_retrace(orbit50):
     # the AUTO-style accuracy check: a tolerance below the achieved trivial-multiplier
     # error (~1e-7 at rtol 1e-10) warns; a new speed reuses the compiled integrator
-    from jaxwheel._shooting import _kernel
+    from jaxwheel._periodic.shooting import _kernel
 
     size = _kernel._cached._cache_size()
     with pytest.warns(UserWarning, match="not trustworthy"):

@@ -26,12 +26,12 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Complex
 
-from ._engine.poincare import _run_section
-from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
-from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
-from ._misc.repr import pretty_repr
-from ._shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
-from ._wheelset.params import check_params, WheelsetParams
+from .._engine.poincare import _run_section
+from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
+from .._misc.repr import pretty_repr
+from .._wheelset.params import check_params, WheelsetParams
+from .shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
@@ -62,7 +62,7 @@ class HuntingCycle(eqx.Module):
 
     It is the JAX part of a [`jaxwheel.PeriodicOrbit`][], with the same names and
     meanings: `orbit.cycle` is the `HuntingCycle` of a host-analysed orbit (the same
-    damped Newton of `jaxwheel._shooting` finds both).
+    damped Newton of `jaxwheel._periodic.shooting` finds both).
 
     `amplitude`, `period` and `stick_time` (and `point`) carry derivatives in the
     parameters (module docstring); the other fields do not.

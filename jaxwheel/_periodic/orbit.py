@@ -37,15 +37,15 @@ turn of the branch), a complex pair on the unit circle a Neimark-Sacker bifurcat
 symmetric orbits do not period-double generically. An asymmetric orbit has a distinct
 mirror image (a mirror pair).
 
-**Implementation.** Newton's method is the damped Newton of `jaxwheel._shooting`, in
-JAX (one kernel evaluation per iteration), for `periodic_orbit` and for every
-correction of the continuation. The host analysis of a converged orbit (its events,
-stick phases, symmetry and half map, the monodromy) uses one more compiled kernel, the
-event-driven integrator with five forward-mode tangents (the four state directions and
-one parameter direction); its compilation depends only on the integrator options and
-$k$, never on parameter values. The continuation driver and the location of special
-points run in Python around them, so `continue_cycles` is not `jit`-able itself
-(`jaxwheel.critical_speed`, which needs only the fold, is).
+**Implementation.** Newton's method is the damped Newton of
+`jaxwheel._periodic.shooting`, in JAX (one kernel evaluation per iteration), for
+`periodic_orbit` and for every correction of the continuation. The host analysis of a
+converged orbit (its events, stick phases, symmetry and half map, the monodromy) uses
+one more compiled kernel, the event-driven integrator with five forward-mode tangents
+(the four state directions and one parameter direction); its compilation depends only on
+the integrator options and $k$, never on parameter values. The continuation driver and
+the location of special points run in Python around them, so `continue_cycles` is not
+`jit`-able itself (`jaxwheel.critical_speed`, which needs only the fold, is).
 """
 
 import math
@@ -58,7 +58,7 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
-from ._continuation.continuation import (
+from .._continuation.continuation import (
     _as_float,
     AbstractBranch,
     AbstractContinuationAlgorithm,
@@ -66,13 +66,14 @@ from ._continuation.continuation import (
     ContinuationStop,
     SpecialPoint,
 )
-from ._continuation.lens import as_lens, Where
-from ._engine.poincare import section_state
-from ._engine.system import AbstractFilippovSystem
-from ._hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
-from ._misc.repr import pretty_repr
-from ._misc.user_warning import warn_user
-from ._shooting import (
+from .._continuation.lens import as_lens, Where
+from .._engine.poincare import section_state
+from .._engine.system import AbstractFilippovSystem
+from .._misc.repr import pretty_repr
+from .._misc.user_warning import warn_user
+from .._wheelset.params import check_params, WheelsetParams
+from .hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
+from .shooting import (
     _Run,
     _Z,
     as_float_leaves as _as_float_leaves,
@@ -83,7 +84,6 @@ from ._shooting import (
     ShootingResult,
     system_of as _system,
 )
-from ._wheelset.params import check_params, WheelsetParams
 
 
 def _speed(p):
@@ -269,7 +269,7 @@ def _events(ev: _MapEval, params):
 
 def _stick_segments(ev: _MapEval, params):
     """Stick segments per period from the events of one period started at a section
-    point (`jaxwheel._shooting.period_events`): their durations in order."""
+    point (`jaxwheel._periodic.shooting.period_events`): their durations in order."""
     e = _events(ev, params)
     return np.asarray(e.duration)[np.asarray(e.entry)]
 
@@ -341,7 +341,7 @@ def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
 
 def _newton(z, params, dparams, k, alg: Shooting):
     """Newton on P^k(z) - z at fixed parameters (the damped Newton of
-    `jaxwheel._shooting`, in JAX), then the host's evaluation of the result;
+    `jaxwheel._periodic.shooting`, in JAX), then the host's evaluation of the result;
     returns (evaluation, steps, ok)."""
     z = jnp.asarray(z, dtype=float)
     u0 = jnp.concatenate([z, jnp.zeros((1,), z.dtype)])
@@ -757,7 +757,7 @@ class _Continuer:
 
     def correct(self, u_pred, normal):
         """Newton on F = 0, normal . (u - u_pred) = 0 (the damped Newton of
-        `jaxwheel._shooting`, in JAX); returns (u, ev, steps) or None."""
+        `jaxwheel._periodic.shooting`, in JAX); returns (u, ev, steps) or None."""
         sh = eqx.tree_at(
             lambda s: s.max_iterations, self.sh, int(self.alg.max_corrector_steps)
         )

@@ -39,13 +39,13 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._engine.integrate import _Options, EventDrivenSolver, run_lanes
-from ._engine.poincare import section_state
-from ._engine.simulate import broadcast_inputs
-from ._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
-from ._misc.custom_types import Array, Bool, Float, Int
-from ._misc.repr import pretty_repr
-from ._wheelset.coefficients import Coefficients
+from .._engine.integrate import _Options, EventDrivenSolver, run_lanes
+from .._engine.poincare import section_state
+from .._engine.simulate import broadcast_inputs
+from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .._misc.custom_types import Array, Bool, Float, Int
+from .._misc.repr import pretty_repr
+from .._wheelset.coefficients import Coefficients
 
 
 _Z = np.array([0, 2, 3])  # the section coordinates in the state
@@ -54,7 +54,7 @@ _MAX_HALVINGS = 8  # backtracking: lambda >= 2^-8
 
 class ShootingResult(eqx.Enumeration):
     """Outcome of shooting ([`jaxwheel.periodic_orbit`][] and the other solvers on
-    the damped Newton of `jaxwheel._shooting`)."""
+    the damped Newton of `jaxwheel._periodic.shooting`)."""
 
     successful = ""
     newton_failed = (
@@ -70,7 +70,7 @@ class ShootingResult(eqx.Enumeration):
 @pretty_repr
 class Shooting(eqx.Module):
     r"""Shooting by Newton's method on $F(z) = P^k(z) - z$ (module docstring of
-    `jaxwheel._shooting`).
+    `jaxwheel._periodic.shooting`).
 
     Each iteration integrates once, returning $P^k(z)$ and $D_zP^k$ together (forward
     mode); the step $\Delta z = -(D_zP^k - I)^{-1}F$ is shortened to at most

@@ -21,8 +21,8 @@ $$F(a, \psi, \dot\psi, \mu) = 0, \qquad g(a) = \frac{\mathrm{d}\mu}{\mathrm{d}a}
 $g = 0$ is the fold condition: it says that $F_z = D_zP - I$ is singular with its
 null vector $(1, \psi', \dot\psi')$ (a bordered form of the null-vector system,
 bordered by $e_y$), and it needs first derivatives of the map only. The system is
-solved in JAX by the damped Newton of `jaxwheel._shooting` at fixed $a$ inside a
-safeguarded secant (Illinois) iteration on $g(a)$, started from a robust predictor:
+solved in JAX by the damped Newton of `jaxwheel._periodic.shooting` at fixed $a$ inside
+a safeguarded secant (Illinois) iteration on $g(a)$, started from a robust predictor:
 the hunting cycle found by simulation at a speed above the Hopf speed and continued
 in $a$ (geometric steps, each corrected by the same Newton, predicted along the
 tangent) until $g$ changes sign. The crossing-sliding point on the way (the signed
@@ -51,12 +51,14 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Complex, Float, Int
 
-from ._continuation.lens import as_lens, lens_fields, Where
-from ._engine.poincare import _run_section, section_state
-from ._engine.system import AbstractFilippovSystem
-from ._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
-from ._misc.repr import pretty_repr
-from ._shooting import (
+from .._continuation.lens import as_lens, lens_fields, Where
+from .._engine.poincare import _run_section, section_state
+from .._engine.system import AbstractFilippovSystem
+from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from .._misc.repr import pretty_repr
+from .._stationary.hopf import boundary_hopf
+from .._wheelset.params import check_params, WheelsetParams
+from .shooting import (
     _Z,
     as_float_leaves,
     at,
@@ -65,8 +67,6 @@ from ._shooting import (
     NewtonSolution,
     Shooting,
 )
-from ._stationary.hopf import boundary_hopf
-from ._wheelset.params import check_params, WheelsetParams
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched
