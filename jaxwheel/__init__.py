@@ -15,12 +15,26 @@ from ._misc.cache import enable_compilation_cache as _enable_compilation_cache  
 # off.
 _enable_compilation_cache()
 
-from ._classify import (  # noqa: E402
+from ._analysis.classify import (  # noqa: E402
     AttractorKind as AttractorKind,
     Classification as Classification,
     classify_attractor as classify_attractor,
     classify_points as classify_points,
     Symmetry as Symmetry,
+)
+from ._analysis.diagram import (  # noqa: E402
+    BifurcationDiagram as BifurcationDiagram,
+    classify_diagram as classify_diagram,
+    diagram as diagram,
+)
+from ._analysis.lyapunov import (  # noqa: E402
+    FilippovFlow as FilippovFlow,
+    flow_largest_exponent as flow_largest_exponent,
+    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
+    largest_lyapunov_exponent as largest_lyapunov_exponent,
+    LargestExponent as LargestExponent,
+    lyapunov_spectrum as lyapunov_spectrum,
+    LyapunovSpectrum as LyapunovSpectrum,
 )
 from ._continuation.continuation import (  # noqa: E402
     AbstractBranch as AbstractBranch,
@@ -36,11 +50,6 @@ from ._continuation.continuation import (  # noqa: E402
 from ._continuation.lens import (  # noqa: E402
     as_lens as as_lens,
     lens_fields as lens_fields,
-)
-from ._diagram import (  # noqa: E402
-    BifurcationDiagram as BifurcationDiagram,
-    classify_diagram as classify_diagram,
-    diagram as diagram,
 )
 from ._engine.integrate import (  # noqa: E402
     EventDrivenSolver as EventDrivenSolver,
@@ -64,15 +73,6 @@ from ._engine.sweep import sweep as sweep  # noqa: E402
 from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
-)
-from ._lyapunov import (  # noqa: E402
-    FilippovFlow as FilippovFlow,
-    flow_largest_exponent as flow_largest_exponent,
-    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
-    largest_lyapunov_exponent as largest_lyapunov_exponent,
-    LargestExponent as LargestExponent,
-    lyapunov_spectrum as lyapunov_spectrum,
-    LyapunovSpectrum as LyapunovSpectrum,
 )
 from ._objectives import (  # noqa: E402
     AbstractObjective as AbstractObjective,

@@ -481,7 +481,7 @@ def _diagram_segments(diag, k: int) -> list[tuple[float, float, str]]:
 
 
 def _cmd_diagram(args):
-    from ._diagram import BifurcationDiagram, diagram
+    from ._analysis.diagram import BifurcationDiagram, diagram
 
     if args.parameter not in field_names():
         raise CommandError(

@@ -250,7 +250,7 @@ def plot_diagram(
                  kinds=False).savefig("diagram_psi.png")
     ```
     """
-    from ._classify import AttractorKind
+    from ._analysis.classify import AttractorKind
 
     ndir = len(diag.directions)
     if fig is None:
@@ -340,7 +340,7 @@ _PARAMETER_UNITS = {
 def _finished(diag):
     """Runs that ended without failure (`max_time_reached` too, as older files
     marked a stuck run)."""
-    from ._diagram import successful_or_stationary
+    from ._analysis.diagram import successful_or_stationary
 
     return successful_or_stationary(diag)
 
@@ -383,7 +383,7 @@ KIND_COLORS = {
 
 def _strip_category(kind: int, period: int) -> str:
     """The strip's category of a run: its words, period-k lumped for k > 1."""
-    from ._classify import AttractorKind, KIND_WORDS
+    from ._analysis.classify import AttractorKind, KIND_WORDS
 
     kind = AttractorKind(int(kind))
     if kind == AttractorKind.PERIODIC:
@@ -394,7 +394,7 @@ def _strip_category(kind: int, period: int) -> str:
 def _kind_strip(ax: Axes, diag) -> None:
     from matplotlib.patches import Patch
 
-    from ._classify import Symmetry
+    from ._analysis.classify import Symmetry
 
     c = diag.classification
     kind = np.asarray(c.kind)[:, :, 0]

@@ -18,14 +18,14 @@ import scipy.integrate
 from test_lyapunov import BETA, LORENZ_SPECTRUM, LORENZ_X0, LorenzFlow, RHO, SIGMA
 
 import jaxwheel as jw
-from jaxwheel._classify import (
+from jaxwheel._analysis.classify import (
     AttractorKind,
     classify_attractor,
     classify_points,
     Symmetry,
 )
+from jaxwheel._analysis.lyapunov import flow_lyapunov_spectrum
 from jaxwheel._cli_lyapunov import register
-from jaxwheel._lyapunov import flow_lyapunov_spectrum
 
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
@@ -232,7 +232,7 @@ def test_unconverged_period_four_decided_by_shooting():
     # within the cluster tolerance but already form 4 separate clusters. Shooting on
     # P^4 from the latest point decides them; a brute-force run with a 1000 s
     # transient is the independent check.
-    from jaxwheel._classify import (
+    from jaxwheel._analysis.classify import (
         _clustered_periods,
         refine_undecided,
         wheelset_thresholds,

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-import jaxwheel._diagram
+import jaxwheel._analysis.diagram
 import jaxwheel.plot
 from jaxwheel import cli
 from jaxwheel.cli import main
@@ -170,7 +170,7 @@ def _no_work(*args, **kwargs):
 
 
 def test_diagram_outputs_are_checked_before_the_work(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(jaxwheel._diagram, "diagram", _no_work)
+    monkeypatch.setattr(jaxwheel._analysis.diagram, "diagram", _no_work)
     base = ["diagram", "--num", "2", "--quiet"]
     # a folder
     assert _exit_code(base + ["--data", str(tmp_path), "--out", ""]) == 2
@@ -265,7 +265,7 @@ def _stand_in(monkeypatch, diag):
         calls.append((values, kwargs))
         return diag
 
-    monkeypatch.setattr(jaxwheel._diagram, "diagram", fake)
+    monkeypatch.setattr(jaxwheel._analysis.diagram, "diagram", fake)
     return calls
 
 
@@ -348,7 +348,7 @@ def test_diagram_data_survives_a_failing_figure(
 
 
 @pytest.mark.skipif(
-    "max_steps" not in jaxwheel._diagram.diagram.__code__.co_varnames,
+    "max_steps" not in jaxwheel._analysis.diagram.diagram.__code__.co_varnames,
     reason="jw.diagram takes no max_steps here",
 )
 def test_diagram_max_steps_end_to_end(capsys, tmp_path):

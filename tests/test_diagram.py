@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-import jaxwheel._diagram as diagram_module
+import jaxwheel._analysis.diagram as diagram_module
 from jaxwheel.cli import main
 
 
@@ -230,7 +230,8 @@ def test_sharded_sweep_equals_unsharded(small_diagram, tmp_path):
     # holding half of the lanes (2 directions x 2 initial states = 4 lanes).
     out = tmp_path / "sharded.npy"
     code = (
-        "import json, jax, numpy as np, jaxwheel as jw, jaxwheel._diagram as D\n"
+        "import json, jax, numpy as np, jaxwheel as jw\n"
+        "import jaxwheel._analysis.diagram as D\n"
         "assert len(jax.devices()) == 2\n"
         "seen, inner = [], D._sweep_chunk\n"
         "def spy(*args):\n"

@@ -20,13 +20,13 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-from jaxwheel._cli_lyapunov import register
-from jaxwheel._lyapunov import (
+from jaxwheel._analysis.lyapunov import (
     _generic_frame,
     flow_largest_exponent,
     flow_lyapunov_spectrum,
     lyapunov_spectrum,
 )
+from jaxwheel._cli_lyapunov import register
 from jaxwheel._plot_lyapunov import plot_lyapunov
 
 

@@ -42,13 +42,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Complex
 
-from ._engine.integrate import EventDrivenSolver
-from ._engine.poincare import poincare
-from ._engine.solution import RESULTS
-from ._engine.system import AbstractFilippovSystem
-from ._misc.custom_types import Array, ArrayLike, Bool, Float, Int
-from ._misc.repr import pretty_repr
-from ._wheelset.params import field_names, WheelsetParams
+from .._engine.integrate import EventDrivenSolver
+from .._engine.poincare import poincare
+from .._engine.solution import RESULTS
+from .._engine.system import AbstractFilippovSystem
+from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
+from .._misc.repr import pretty_repr
+from .._wheelset.params import field_names, WheelsetParams
 
 
 # Section points of a converged wheelset cycle scatter by up to ~100 rtol relative
@@ -597,7 +597,7 @@ def _shoot_clusters(points, lanes, params_of, max_period, tol):
 
     **Returns:** `(decided, period, multipliers)` over the batch of `points`.
     """
-    from ._periodic.orbit import periodic_orbit, Shooting, ShootingResult
+    from .._periodic.orbit import periodic_orbit, Shooting, ShootingResult
 
     batch = points.shape[:-2]
     decided = np.zeros(batch, bool)
@@ -730,7 +730,7 @@ def classify_attractor(
     print(c.describe())   # symmetric period-1
     ```
     """
-    from ._lyapunov import lyapunov_spectrum
+    from .lyapunov import lyapunov_spectrum
 
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
     pair = jnp.stack([x0, -x0], axis=-2)

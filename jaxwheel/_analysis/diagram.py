@@ -33,7 +33,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._classify import (
+from .._continuation.lens import lens_fields, Where
+from .._engine.integrate import EventDrivenSolver
+from .._engine.poincare import _run_section
+from .._engine.solution import RESULTS
+from .._misc.custom_types import Array, Float, Int
+from .._misc.repr import pretty_repr
+from .._misc.user_warning import warn_user
+from .._wheelset.params import field_names, WheelsetParams
+from .classify import (
     apply_shooting,
     AttractorKind,
     Classification,
@@ -43,15 +51,7 @@ from ._classify import (
     Symmetry,
     wheelset_thresholds,
 )
-from ._continuation.lens import lens_fields, Where
-from ._engine.integrate import EventDrivenSolver
-from ._engine.poincare import _run_section
-from ._engine.solution import RESULTS
-from ._lyapunov import lyapunov_spectrum
-from ._misc.custom_types import Array, Float, Int
-from ._misc.repr import pretty_repr
-from ._misc.user_warning import warn_user
-from ._wheelset.params import field_names, WheelsetParams
+from .lyapunov import lyapunov_spectrum
 
 
 _DIRECTIONS = ("up", "down", "independent")

@@ -38,14 +38,14 @@ import jax.lax as lax
 import jax.numpy as jnp
 import numpy as np
 
-from ._engine.integrate import EventDrivenSolver
-from ._engine.simulate import as_results, broadcast_inputs, maybe_throw, simulate
-from ._engine.solution import RESULTS
-from ._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
-from ._misc.custom_types import Array, ArrayLike, Bool, Float
-from ._misc.repr import pretty_repr
-from ._misc.user_warning import warn_user
-from ._wheelset.params import WheelsetParams
+from .._engine.integrate import EventDrivenSolver
+from .._engine.simulate import as_results, broadcast_inputs, maybe_throw, simulate
+from .._engine.solution import RESULTS
+from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .._misc.custom_types import Array, ArrayLike, Bool, Float
+from .._misc.repr import pretty_repr
+from .._misc.user_warning import warn_user
+from .._wheelset.params import WheelsetParams
 
 
 Flow = Callable[[Array, float], Array]
