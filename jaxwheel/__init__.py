@@ -74,16 +74,6 @@ from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
     WheelsetSystem as WheelsetSystem,
 )
-from ._objectives import (  # noqa: E402
-    AbstractObjective as AbstractObjective,
-    CycleAmplitude as CycleAmplitude,
-    CyclePeriod as CyclePeriod,
-    CycleStickTime as CycleStickTime,
-    HopfSpeed as HopfSpeed,
-    NonlinearCriticalSpeed as NonlinearCriticalSpeed,
-    objective_by_name as objective_by_name,
-    RMSResponse as RMSResponse,
-)
 from ._periodic.critical import (  # noqa: E402
     critical_speed as critical_speed,
     CriticalSpeed as CriticalSpeed,
@@ -104,11 +94,6 @@ from ._periodic.orbit import (  # noqa: E402
     Shooting as Shooting,
     ShootingResult as ShootingResult,
     switch_branch as switch_branch,
-)
-from ._response import Response as Response, rms_response as rms_response  # noqa: E402
-from ._sensitivity import (  # noqa: E402
-    Sensitivity as Sensitivity,
-    sensitivity as sensitivity,
 )
 from ._stationary.equilibria import (  # noqa: E402
     boundary_equilibria as boundary_equilibria,
@@ -142,7 +127,22 @@ from ._stationary.states import (  # noqa: E402
     stationary_set as stationary_set,
     StationarySet as StationarySet,
 )
-from ._tune import (  # noqa: E402
+from ._tuning.objectives import (  # noqa: E402
+    AbstractObjective as AbstractObjective,
+    CycleAmplitude as CycleAmplitude,
+    CyclePeriod as CyclePeriod,
+    CycleStickTime as CycleStickTime,
+    HopfSpeed as HopfSpeed,
+    NonlinearCriticalSpeed as NonlinearCriticalSpeed,
+    objective_by_name as objective_by_name,
+    RMSResponse as RMSResponse,
+)
+from ._tuning.response import Response as Response, rms_response as rms_response  # noqa: E402
+from ._tuning.sensitivity import (  # noqa: E402
+    Sensitivity as Sensitivity,
+    sensitivity as sensitivity,
+)
+from ._tuning.tune import (  # noqa: E402
     Constraint as Constraint,
     tune as tune,
     TuneResult as TuneResult,

@@ -32,7 +32,7 @@ def _objective(args):
     """The objective, and its parameters (`--speed` in them, not in the objective:
     an objective built with `speed=` pins it, and its derivative in the speed
     would be 0)."""
-    from ._objectives import objective_by_name
+    from ._tuning.objectives import objective_by_name
 
     if args.objective in _SPEEDLESS:
         if args.speed is not None:
@@ -45,7 +45,7 @@ def _objective(args):
 
 
 def _run_sensitivity(args) -> int:
-    from ._sensitivity import sensitivity
+    from ._tuning.sensitivity import sensitivity
 
     objective, params = _objective(args)
     plot = prepare_output(args.plot, "--plot", kind="figure")  # before the work
@@ -101,8 +101,8 @@ def _parse_constraints(items):
     """`--constraint NAME>=VALUE` (or `<=`, `==`): NAME an objective (`critical`,
     `hopf`, ...), a field, or a difference of two fields (`static_friction-
     kinetic_friction`)."""
-    from ._objectives import objective_by_name
-    from ._tune import Constraint
+    from ._tuning.objectives import objective_by_name
+    from ._tuning.tune import Constraint
     from ._wheelset.params import field_names
 
     out = []
@@ -159,7 +159,7 @@ def _difference(a, b):
 
 
 def _run_tune(args) -> int:
-    from ._tune import tune
+    from ._tuning.tune import tune
 
     objective, params = _objective(args)
     free = tuple(args.free)

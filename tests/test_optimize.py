@@ -1,5 +1,5 @@
-"""The bound-constrained quasi-Newton engine of `jw.tune` (jaxwheel/_optimize.py) on
-problems with closed-form solutions (issue 17): a quadratic whose active set is built
+"""The bound-constrained quasi-Newton engine of `jw.tune` (jaxwheel/_tuning/optimize.py)
+on problems with closed-form solutions (issue 17): a quadratic whose active set is built
 in, Rosenbrock's function in a box (the optimum on a bound, and inside it), and the
 augmented Lagrangian on an inequality and an equality with known multipliers.
 

@@ -59,7 +59,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 
-from ._misc.custom_types import Array, Bool, Float, Int
+from .._misc.custom_types import Array, Bool, Float, Int
 
 
 # status codes of a run (one per start)

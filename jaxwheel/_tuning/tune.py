@@ -9,9 +9,10 @@ one tolerance fits parameters as different as $K_s \sim 10^6$ N/m and
 $F_s \sim 10^3$ N.
 
 **Bounds are constraints**, not a change of variables: the projected quasi-Newton
-method of `jaxwheel._optimize` (Bertsekas' projected BFGS with an $\varepsilon$-active
-set, an Armijo search along the projection arc) reaches an optimum on a bound exactly
-and stops by the first-order (KKT) test on the scaled projected gradient,
+method of `jaxwheel._tuning.optimize` (Bertsekas' projected BFGS with an
+$\varepsilon$-active set, an Armijo search along the projection arc) reaches an optimum
+on a bound exactly and stops by the first-order (KKT) test on the scaled projected
+gradient,
 
 $$\lVert P(x - \nabla_x f) - x\rVert_\infty \le \texttt{gtol}.$$
 
@@ -43,13 +44,13 @@ import jax.tree_util as jtu
 import numpy as np
 from tqdm.auto import tqdm
 
-from . import _optimize as opt
-from ._continuation.lens import lens_fields, Where
-from ._misc.custom_types import Array, Bool, Float, Int
-from ._misc.repr import pretty_repr
-from ._misc.user_warning import warn_user
-from ._objectives import AbstractObjective
-from ._wheelset.params import check_params, WheelsetParams
+from .._continuation.lens import lens_fields, Where
+from .._misc.custom_types import Array, Bool, Float, Int
+from .._misc.repr import pretty_repr
+from .._misc.user_warning import warn_user
+from .._wheelset.params import check_params, WheelsetParams
+from . import optimize as opt
+from .objectives import AbstractObjective
 
 
 @pretty_repr

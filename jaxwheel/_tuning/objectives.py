@@ -14,14 +14,14 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
-from ._misc.custom_types import Array, Bool, Float
-from ._misc.repr import pretty_repr
-from ._periodic.critical import critical_speed, CriticalSpeed, CriticalSpeedResult
-from ._periodic.hunting_cycle import hunting_cycle
-from ._periodic.orbit import Shooting
-from ._response import Quantity, rms_response
-from ._stationary.hopf import boundary_hopf, HopfResult
-from ._wheelset.params import WheelsetParams
+from .._misc.custom_types import Array, Bool, Float
+from .._misc.repr import pretty_repr
+from .._periodic.critical import critical_speed, CriticalSpeed, CriticalSpeedResult
+from .._periodic.hunting_cycle import hunting_cycle
+from .._periodic.orbit import Shooting
+from .._stationary.hopf import boundary_hopf, HopfResult
+from .._wheelset.params import WheelsetParams
+from .response import Quantity, rms_response
 
 
 @pretty_repr

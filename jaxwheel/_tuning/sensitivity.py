@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from ._misc.custom_types import Array, Bool, Float
-from ._misc.repr import pretty_repr
-from ._objectives import AbstractObjective
-from ._wheelset.params import check_params, field_names, WheelsetParams
+from .._misc.custom_types import Array, Bool, Float
+from .._misc.repr import pretty_repr
+from .._wheelset.params import check_params, field_names, WheelsetParams
+from .objectives import AbstractObjective
 
 
 @pretty_repr
