@@ -72,8 +72,8 @@ MODULE_AREAS = {
     "jaxwheel._tuning.sensitivity": "Tuning & sensitivity",
     "jaxwheel._tuning.tune": "Tuning & sensitivity",
     "jaxwheel.plot": "Plotting",
-    "jaxwheel._plot_tuning": "Plotting",
-    "jaxwheel._plot_lyapunov": "Plotting",
+    "jaxwheel.plot._tuning": "Plotting",
+    "jaxwheel.plot._lyapunov": "Plotting",
     # jaxwheel.plot.plot_cycle_branch is defined next to the `cycles` subcommand
     "jaxwheel._cli_periodic": "Plotting",
 }

@@ -27,7 +27,7 @@ from jaxwheel._analysis.lyapunov import (
     lyapunov_spectrum,
 )
 from jaxwheel._cli_lyapunov import register
-from jaxwheel._plot_lyapunov import plot_lyapunov
+from jaxwheel.plot._lyapunov import plot_lyapunov
 
 
 # --- Lorenz (sigma 10, rho 28, beta 8/3) ---------------------------------------------

@@ -5,9 +5,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ._continuation.continuation import Branch, SpecialPoint
-from ._periodic.critical import CriticalSpeed, CriticalSpeedResult
-from ._stationary.hopf import HopfSweep, sign_changes
+from .._continuation.continuation import Branch, SpecialPoint
+from .._periodic.critical import CriticalSpeed, CriticalSpeedResult
+from .._stationary.hopf import HopfSweep, sign_changes
 
 
 _STATE_LABELS = ("$y$ [m]", r"$\dot y$ [m/s]", r"$\psi$ [rad]", r"$\dot\psi$ [rad/s]")
@@ -250,7 +250,7 @@ def plot_diagram(
                  kinds=False).savefig("diagram_psi.png")
     ```
     """
-    from ._analysis.classify import AttractorKind
+    from .._analysis.classify import AttractorKind
 
     ndir = len(diag.directions)
     if fig is None:
@@ -340,7 +340,7 @@ _PARAMETER_UNITS = {
 def _finished(diag):
     """Runs that ended without failure (`max_time_reached` too, as older files
     marked a stuck run)."""
-    from ._analysis.diagram import successful_or_stationary
+    from .._analysis.diagram import successful_or_stationary
 
     return successful_or_stationary(diag)
 
@@ -383,7 +383,7 @@ KIND_COLORS = {
 
 def _strip_category(kind: int, period: int) -> str:
     """The strip's category of a run: its words, period-k lumped for k > 1."""
-    from ._analysis.classify import AttractorKind, KIND_WORDS
+    from .._analysis.classify import AttractorKind, KIND_WORDS
 
     kind = AttractorKind(int(kind))
     if kind == AttractorKind.PERIODIC:
@@ -394,7 +394,7 @@ def _strip_category(kind: int, period: int) -> str:
 def _kind_strip(ax: Axes, diag) -> None:
     from matplotlib.patches import Patch
 
-    from ._analysis.classify import Symmetry
+    from .._analysis.classify import Symmetry
 
     c = diag.classification
     kind = np.asarray(c.kind)[:, :, 0]
@@ -597,7 +597,7 @@ def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
     plot_cycle_branch(branch).savefig("cycles.png")
     ```
     """
-    from ._periodic.orbit import bifurcation_name
+    from .._periodic.orbit import bifurcation_name
 
     if ax is None:
         ax = Figure(figsize=(6.4, 4.4), layout="constrained").subplots()
@@ -658,8 +658,8 @@ def plot_cycle_branch(branch, ax: Axes | None = None) -> Figure:
     return fig
 
 
-from ._plot_lyapunov import plot_lyapunov as plot_lyapunov  # noqa: E402
-from ._plot_tuning import (  # noqa: E402
+from ._lyapunov import plot_lyapunov as plot_lyapunov  # noqa: E402
+from ._tuning import (  # noqa: E402
     plot_sensitivity as plot_sensitivity,
     plot_tune_history as plot_tune_history,
 )
