@@ -74,12 +74,11 @@ MODULE_AREAS = {
     "jaxwheel.plot": "Plotting",
     "jaxwheel.plot._tuning": "Plotting",
     "jaxwheel.plot._lyapunov": "Plotting",
-    # jaxwheel.plot.plot_cycle_branch is defined next to the `cycles` subcommand
-    "jaxwheel._cli_periodic": "Plotting",
 }
 
-# modules whose docstring is not shown as notes (it describes the command line)
-NO_NOTES = ("jaxwheel._cli_periodic",)
+# modules whose docstring is not shown as notes (none since plot_cycle_branch moved
+# from the `cycles` subcommand's module into jaxwheel.plot)
+NO_NOTES: tuple[str, ...] = ()
 
 HELP_WIDTH = 88  # argparse help is formatted at this width, whatever the terminal
 SIGNATURE_WIDTH = 88

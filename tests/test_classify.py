@@ -25,7 +25,7 @@ from jaxwheel._analysis.classify import (
     Symmetry,
 )
 from jaxwheel._analysis.lyapunov import flow_lyapunov_spectrum
-from jaxwheel._cli_lyapunov import register
+from jaxwheel.cli._lyapunov import register
 
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0

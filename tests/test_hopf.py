@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-from jaxwheel._cli_hopf import parse_sets, register
 from jaxwheel._stationary.hopf import (
     _boundary_equilibria,
     boundary_hopf,
@@ -29,6 +28,7 @@ from jaxwheel._stationary.lyapunov_coefficient import (
     criticality,
     first_lyapunov_coefficient,
 )
+from jaxwheel.cli._hopf import parse_sets, register
 
 
 P = jw.WheelsetParams()

@@ -26,7 +26,7 @@ from jaxwheel._analysis.lyapunov import (
     flow_lyapunov_spectrum,
     lyapunov_spectrum,
 )
-from jaxwheel._cli_lyapunov import register
+from jaxwheel.cli._lyapunov import register
 from jaxwheel.plot._lyapunov import plot_lyapunov
 
 

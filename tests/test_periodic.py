@@ -19,7 +19,6 @@ from jaxtyping import Array
 from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 
 import jaxwheel as jw
-from jaxwheel._cli_periodic import register
 from jaxwheel._continuation.continuation import SpecialPoint
 from jaxwheel._periodic.critical import critical_speed
 from jaxwheel._periodic.orbit import (
@@ -28,6 +27,7 @@ from jaxwheel._periodic.orbit import (
     periodic_orbit,
     Shooting,
 )
+from jaxwheel.cli._periodic import register
 
 
 DATA = pathlib.Path(__file__).parent / "data"

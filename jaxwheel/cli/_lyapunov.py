@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from .cli import (
+from ._common import (
     _add_tolerances,
     _emit,
     accepted,
@@ -34,7 +34,7 @@ def _finite_or_none(values):
 
 
 def _run_lyapunov(args) -> int:
-    from ._analysis.lyapunov import lyapunov_spectrum
+    from .._analysis.lyapunov import lyapunov_spectrum
 
     params = make_params(args)
     x0 = parse_state(args.x0)
@@ -112,7 +112,7 @@ def _check_times(args) -> None:
 
 
 def _run_classify(args) -> int:
-    from ._analysis.classify import AttractorKind, classify_attractor, Symmetry
+    from .._analysis.classify import AttractorKind, classify_attractor, Symmetry
 
     params = make_params(args)
     x0 = parse_state(args.x0)

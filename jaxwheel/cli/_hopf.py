@@ -13,18 +13,18 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._stationary.hopf import (
+from .._stationary.hopf import (
     boundary_hopf,
     boundary_lyapunov_coefficient,
     conicity_study,
     sign_changes,
 )
-from ._stationary.lyapunov_coefficient import criticality
-from ._wheelset.params import (  # (tests import it here)
+from .._stationary.lyapunov_coefficient import criticality
+from .._wheelset.params import (  # (tests import it here)
     parse_sets as parse_sets,
     WheelsetParams,
 )
-from .cli import (
+from ._common import (
     CommandError,
     FAILED,
     make_params,
@@ -113,7 +113,7 @@ def _run_conicity(args) -> int:
     l1 = np.asarray(sweep.l1)
     roots = sign_changes(value, l1)
     if plot is not None:
-        from .plot import plot_conicity_study
+        from ..plot import plot_conicity_study
 
         save_figure(plot_conicity_study(sweep), plot)
     if args.json:

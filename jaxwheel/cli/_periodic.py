@@ -10,32 +10,32 @@ import json
 
 import numpy as np
 
-from .cli import fail as _fail
+from ._common import fail as _fail
 
 
 def _params(args):
-    from .cli import make_params
+    from ._common import make_params
 
     return make_params(args)
 
 
 def _shooting(args):
     # the limits of every integration of the shooting (and its transient)
-    from ._periodic.orbit import Shooting
-    from .cli import limits
+    from .._periodic.orbit import Shooting
+    from ._common import limits
 
     return Shooting(**limits(args))
 
 
 def _check_transient(args):
-    from .cli import CommandError
+    from ._common import CommandError
 
     if not args.transient >= 0:
         raise CommandError(f"--transient must be >= 0, got {args.transient:g}.")
 
 
 def _state(text: str) -> np.ndarray:
-    from .cli import parse_state
+    from ._common import parse_state
 
     return parse_state(text)
 
@@ -52,8 +52,8 @@ def _pairs(values):
 def _run_critical(args) -> int:
     import equinox as eqx
 
-    from ._periodic.critical import critical_speed, CriticalSpeedResult, FoldSearch
-    from .cli import refuse_sets
+    from .._periodic.critical import critical_speed, CriticalSpeedResult, FoldSearch
+    from ._common import refuse_sets
 
     refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")
     params = _params(args)
@@ -108,13 +108,13 @@ def _run_critical(args) -> int:
 def _run_cycles(args) -> int:
     import equinox as eqx
 
-    from ._periodic.orbit import (
+    from .._periodic.orbit import (
         bifurcation_name,
         continue_cycles,
         CycleContinuation,
         periodic_orbit,
     )
-    from .cli import CommandError, prepare_output, refuse_sets, save_figure
+    from ._common import CommandError, prepare_output, refuse_sets, save_figure
 
     if args.start == args.stop:
         raise CommandError("need --from and --to to differ.")
@@ -165,7 +165,7 @@ def _run_cycles(args) -> int:
         "stop": branch.stop._enumeration[branch.stop],
     }
     if plot is not None:
-        from .plot import plot_cycle_branch
+        from ..plot import plot_cycle_branch
 
         save_figure(plot_cycle_branch(branch), plot)
     if args.json:
@@ -198,7 +198,7 @@ def _run_cycles(args) -> int:
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
-    from .cli import add_limits, finite_float
+    from ._common import add_limits, finite_float
 
     parser.add_argument(
         "--set",

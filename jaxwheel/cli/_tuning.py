@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .cli import (
+from ._common import (
     add_common,
     CommandError,
     fail as _fail,
@@ -32,7 +32,7 @@ def _objective(args):
     """The objective, and its parameters (`--speed` in them, not in the objective:
     an objective built with `speed=` pins it, and its derivative in the speed
     would be 0)."""
-    from ._tuning.objectives import objective_by_name
+    from .._tuning.objectives import objective_by_name
 
     if args.objective in _SPEEDLESS:
         if args.speed is not None:
@@ -45,7 +45,7 @@ def _objective(args):
 
 
 def _run_sensitivity(args) -> int:
-    from ._tuning.sensitivity import sensitivity
+    from .._tuning.sensitivity import sensitivity
 
     objective, params = _objective(args)
     plot = prepare_output(args.plot, "--plot", kind="figure")  # before the work
@@ -60,7 +60,7 @@ def _run_sensitivity(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        from .plot import plot_sensitivity
+        from ..plot import plot_sensitivity
 
         save_figure(plot_sensitivity(s), plot, dpi=120, bbox_inches="tight")
     if args.json:
@@ -101,9 +101,9 @@ def _parse_constraints(items):
     """`--constraint NAME>=VALUE` (or `<=`, `==`): NAME an objective (`critical`,
     `hopf`, ...), a field, or a difference of two fields (`static_friction-
     kinetic_friction`)."""
-    from ._tuning.objectives import objective_by_name
-    from ._tuning.tune import Constraint
-    from ._wheelset.params import field_names
+    from .._tuning.objectives import objective_by_name
+    from .._tuning.tune import Constraint
+    from .._wheelset.params import field_names
 
     out = []
     for item in items or []:
@@ -159,7 +159,7 @@ def _difference(a, b):
 
 
 def _run_tune(args) -> int:
-    from ._tuning.tune import tune
+    from .._tuning.tune import tune
 
     objective, params = _objective(args)
     free = tuple(args.free)

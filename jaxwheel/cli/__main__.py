@@ -1,0 +1,6 @@
+"""`python -m jaxwheel.cli`: the `jaxwheel` command."""
+
+from . import main
+
+
+raise SystemExit(main())
