@@ -157,3 +157,19 @@ def test_every_module_imports(name):
     if name == "jaxwheel.cli.__main__":
         pytest.skip("runs the command line on import")
     importlib.import_module(name)
+
+
+def test_folders_are_layered():
+    # the private folders (and plot/, cli/) are layers: seen one level up, no folder
+    # imports one that imports it back (README "Architecture" lists them in order);
+    # jaxwheel/__init__.py, which re-exports every folder, is not a folder
+    folders = {}
+    for a, targets in import_graph().items():
+        if a == "jaxwheel":
+            continue
+        here = a.split(".")[1]
+        folders.setdefault(here, set())
+        folders[here] |= {b.split(".")[1] for b in targets if b != "jaxwheel"} - {here}
+    assert {"_misc", "_wheelset", "_engine", "plot", "cli"} <= set(folders)
+    found = cycles(folders)
+    assert not found, "folder cycles: " + "; ".join(" -> ".join(c) for c in found)
