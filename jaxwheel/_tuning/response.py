@@ -12,8 +12,8 @@ damper; integrating $Q$ in each mode makes the integral, and its derivative, exa
 across the jumps (a sampled mean would miss the jumps' contribution
 $\sum_e [q^2]_e\,\partial t_e/\partial p$ to the derivative). The derivative in the
 parameters comes from forward mode through the flow, switch-time sensitivities
-included, and supports `jax.grad` (see `_autodiff`). It exists while no event of the
-window is grazing (an arrival on $\Sigma$ with $\ddot y = 0$): the smallest
+included, and supports `jax.grad` (see `_misc.autodiff`). It exists while no event of
+the window is grazing (an arrival on $\Sigma$ with $\ddot y = 0$): the smallest
 $|\ddot y|$ at an arrival is reported.
 """
 

@@ -256,7 +256,7 @@ class TuneResult(eqx.Module):
 
 
 class _Problem(eqx.Module):
-    """The scaled problem `x -> (f, c, ok)` of `_optimize` (module docstring)."""
+    """The scaled problem `x -> (f, c, ok)` of `optimize` (module docstring)."""
 
     objective: AbstractObjective
     constraints: tuple[Constraint, ...]
