@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwheel import _optimize as opt
+from jaxwheel._tuning import optimize as opt
 
 
 NONE = jnp.zeros(0, bool)  # no general constraint
