@@ -38,7 +38,11 @@ $$L = f + \sum_{j\in I}\frac{\max(0, \lambda_j - \rho c_j)^2 - \lambda_j^2}{2\rh
 is solved to $\lVert\tilde g_L\rVert \le \omega$; then if the violation
 $v = \max_j |\min(c_j, \lambda_j/\rho)|$ ($|c_j|$ for $j \in E$) is below $\eta$ the
 multipliers are updated, $\lambda_j \leftarrow \max(0, \lambda_j - \rho c_j)$, and
-$\omega, \eta$ tightened, else $\rho$ grows tenfold. Converged when
+$\omega, \eta$ tightened, else $\rho$ grows tenfold. A subproblem whose line search
+fails (no projected step decreases $L$: on a bound $L$'s gradient points out of, or
+short of $\omega$ where the derivatives' accuracy, a critical speed's say, runs out)
+counts as solved there, once: a second failure in a row with no accepted step between
+is no progress. Converged when
 $\lVert\tilde g_L\rVert \le \texttt{gtol}$ and $v \le \texttt{ctol}$: the KKT
 conditions, with multipliers $\tilde\lambda_j = \max(0, \lambda_j - \rho c_j)$,
 $\nabla f = \sum_j \tilde\lambda_j \nabla c_j$ on the free set. The derivatives of $f$
@@ -116,6 +120,7 @@ class State(eqx.Module):
     rho: Float[Array, ""]
     omega: Float[Array, ""]
     eta: Float[Array, ""]
+    stalled: Bool[Array, ""]  # the last line search failed short of omega
     status: Int[Array, ""]
     steps: Int[Array, ""]
     evaluations: Int[Array, ""]
@@ -222,6 +227,7 @@ def minimize_init(
         rho=rho,
         omega=jnp.maximum(1.0 / rho, options.gtol),
         eta=jnp.maximum(1.0 / rho**0.1, options.ctol),
+        stalled=jnp.asarray(False),
         status=jnp.asarray(RUNNING),
         steps=jnp.asarray(0),
         evaluations=jnp.asarray(0),
@@ -241,7 +247,10 @@ def _multiplier_update(state, lower, upper, equality, options):
     # Lagrangian's curvature grows with rho)
     if equality.shape[0] == 0:
         return state
-    inner = state.evaluated & (_pg_norm(state, lower, upper, equality) <= state.omega)
+    # a stalled line search (the subproblem solved as far as the derivatives' accuracy
+    # allows, short of omega) counts as solved once
+    pg = _pg_norm(state, lower, upper, equality)
+    inner = state.evaluated & ((pg <= state.omega) | state.stalled)
     viol = violation(state.c, state.lam, state.rho, equality)
     good = viol <= state.eta
     _, _, shifted = lagrangian(
@@ -318,6 +327,7 @@ def minimize_step(
     lam, rho = state.lam, state.rho
     value, grad = _l_and_grad(state, equality)
     x = state.x
+    pg_now = jnp.max(jnp.abs(projected_gradient(x, grad, lower, upper)))
     d_qn = _direction(x, grad, state.hessian, lower, upper, options)
     d_sd = _cap(-grad, x, lower, upper, options)
 
@@ -415,6 +425,14 @@ def minimize_step(
     failed = jnp.where(
         first, FAILED_START, jnp.where(nondiff, NOT_DIFFERENTIABLE, NO_PROGRESS)
     )
+    # a subproblem already solved to omega at x (e.g. on a bound the Lagrangian's
+    # gradient points out of: no projected step moves) is not a failure while the
+    # constraints are violated: the next step updates the multipliers or the penalty
+    solved = (equality.shape[0] > 0) & ~first & (pg_now <= state.omega)
+    # short of omega, once: the next step updates the multipliers from here (twice in
+    # a row, with no accepted step between, is no progress)
+    stall = (equality.shape[0] > 0) & ~first & ~solved & ~nondiff & ~start.stalled
+    failed = jnp.where((solved | stall) & ~nondiff, 0, failed)
     status = jnp.where(
         accepted,
         jnp.where(_converged(new, lower, upper, equality, options), CONVERGED, 0),
@@ -430,6 +448,10 @@ def minimize_step(
             (new.steps, new.evaluations),
         ),
     )
-    new = eqx.tree_at(lambda s: s.status, new, jnp.asarray(status))
+    new = eqx.tree_at(
+        lambda s: (s.status, s.stalled),
+        new,
+        (jnp.asarray(status), ~accepted & stall),
+    )
     running = start.status == RUNNING
     return _canonical(jax.tree.map(lambda a, b: jnp.where(running, a, b), new, start))

@@ -401,7 +401,16 @@ def test_constrained_interior_optimum_against_a_grid():
             jnp.linspace(500.0, 3000.0, 51), jnp.linspace(5e5, 2e6, 61), indexing="ij"
         )
     )
-    feasible = hopf(f, k) >= 50.0
+    # in chunks of 800 lanes: one call on all 3111 deadlocks jaxlib 0.10.2 on a
+    # 2-core CPU (two batched LAPACK triangular solves of the eigenvalue derivative,
+    # each waiting in ParallelBatchMap for the intra-op pool that they both occupy;
+    # native stacks in the session note of issue 17); 1020 lanes ran
+    feasible = (
+        jnp.concatenate(
+            [hopf(f[i : i + 800], k[i : i + 800]) for i in range(0, f.size, 800)]
+        )
+        >= 50.0
+    )
     assert bool(jnp.any(feasible))
     assert float(res.value) <= float(jnp.min(jnp.where(feasible, cost(f, k), jnp.inf)))
     # the constraint curve resolved on a grid of F_s (1 N): for each F_s the smallest
@@ -479,7 +488,7 @@ def test_critical_speed_as_a_constraint():
     slope = (critical(b + h) - critical(b - h)) / (2 * h)
     assert slope < 0
     mu = float(res.constraint_multipliers[0])
-    assert abs(mu) == pytest.approx(1e-3 / abs(slope), rel=1e-4)
+    assert abs(mu) == pytest.approx(1e-3 / abs(slope), rel=1e-4)  # measured 6.36299
 
 
 def test_unconverged_run_warns_and_reports_every_start():
