@@ -13,6 +13,8 @@ a submodule is imported is not an edge (every submodule would be in a cycle with
 
 import ast
 import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -152,10 +154,9 @@ def test_no_import_cycle():
     assert not found, "import cycles: " + "; ".join(" -> ".join(c) for c in found)
 
 
-@pytest.mark.parametrize("name", sorted(_modules()))
+# jaxwheel.cli.__main__ runs the command line on import (test_python_m_cli runs it)
+@pytest.mark.parametrize("name", sorted(set(_modules()) - {"jaxwheel.cli.__main__"}))
 def test_every_module_imports(name):
-    if name == "jaxwheel.cli.__main__":
-        pytest.skip("runs the command line on import")
     importlib.import_module(name)
 
 
@@ -173,3 +174,15 @@ def test_folders_are_layered():
     assert {"_misc", "_wheelset", "_engine", "plot", "cli"} <= set(folders)
     found = cycles(folders)
     assert not found, "folder cycles: " + "; ".join(" -> ".join(c) for c in found)
+
+
+def test_python_m_cli():
+    # `python -m jaxwheel.cli` goes through jaxwheel/cli/__main__.py
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxwheel.cli", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("usage: jaxwheel")
