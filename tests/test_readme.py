@@ -355,7 +355,9 @@ BAND = (
     "the band study (docs/band_study.py: the cycle branch continued past its fold to "
     "its small end, with brute force), measured once; minutes"
 )
+VERSION = "a software version, not a number"
 README_NUMBERS = {
+    "0.10": VERSION,  # jaxlib 0.10.2 (Running on GPUs and clusters: known problem)
     "1.125": INPUT,
     "0.12": INPUT,
     "0.30": INPUT,
