@@ -177,14 +177,14 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
     residual, a, it, code, num_stick, margin = map(jax.lax.stop_gradient, info)
     mult = jnp.linalg.eigvals(a + jnp.eye(3))
     mult = mult[jnp.argsort(-jnp.abs(mult))]
-    condition = jnp.linalg.svd(a, compute_uv=False)[-1]
     code = code.astype(jnp.int32)
-    converged = code == ShootingResult.successful._value
     result = ShootingResult.where(
-        converged, ShootingResult.successful, ShootingResult.newton_failed
+        code == ShootingResult.successful._value,
+        ShootingResult.successful,
+        ShootingResult.newton_failed,
     )
     result = eqx.tree_at(lambda r: r._value, result, code)
-    return HuntingCycle(
+    return cycle_result(
         point=z,
         amplitude=amplitude,
         period=period,
@@ -192,12 +192,29 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
         num_stick=num_stick.astype(jnp.int32),
         map_jacobian=a + jnp.eye(3),
         map_multipliers=mult,
-        condition=condition,
         arrival_margin=margin,
         residual=residual,
         newton_steps=it.astype(jnp.int32),
         result=result,
-        differentiable=converged & (condition > _CONDITION) & (margin > _MARGIN),
+    )
+
+
+def cycle_result(*, map_jacobian, arrival_margin, result, **fields) -> HuntingCycle:
+    """A [`jaxwheel.HuntingCycle`][] with `condition` and `differentiable` derived
+    from the map Jacobian, the arrival margin and the result (the one definition,
+    for `hunting_cycle` and `PeriodicOrbit.cycle`)."""
+    n = map_jacobian.shape[-1]
+    condition = jnp.linalg.svd(map_jacobian - jnp.eye(n), compute_uv=False)[..., -1]
+    converged = result == ShootingResult.successful
+    return HuntingCycle(
+        map_jacobian=map_jacobian,
+        arrival_margin=arrival_margin,
+        result=result,
+        condition=condition,
+        differentiable=converged
+        & (condition > _CONDITION)
+        & (arrival_margin > _MARGIN),
+        **fields,
     )
 
 

@@ -72,7 +72,7 @@ from .._engine.system import AbstractFilippovSystem
 from .._misc.repr import pretty_repr
 from .._misc.user_warning import warn_user
 from .._wheelset.params import check_params, WheelsetParams
-from .hunting_cycle import _CONDITION, _MARGIN, HuntingCycle
+from .hunting_cycle import cycle_result, HuntingCycle
 from .shooting import (
     _Run,
     _Z,
@@ -223,16 +223,13 @@ class PeriodicOrbit(eqx.Module):
         amplitude is the largest $y$ of `points`, the arrival margin the smallest
         $|$`arrival_force`$|/F_s$, the condition the smallest singular value of
         $D_zP^k - I$), without the host analysis."""
-        a = self.map_jacobian - jnp.eye(3)
-        condition = jnp.linalg.svd(a, compute_uv=False)[-1]
         force = jnp.abs(self.arrival_force)
         margin = (
             jnp.min(force) / self.params.static_friction
             if force.size
             else jnp.asarray(jnp.inf)
         )
-        converged = self.result == ShootingResult.successful
-        return HuntingCycle(
+        return cycle_result(
             point=self.points[0],
             amplitude=jnp.max(self.points[:, 0]),
             period=self.period,
@@ -240,12 +237,10 @@ class PeriodicOrbit(eqx.Module):
             num_stick=self.num_stick,
             map_jacobian=self.map_jacobian,
             map_multipliers=self.map_multipliers,
-            condition=condition,
             arrival_margin=margin,
             residual=self.residual,
             newton_steps=self.newton_steps,
             result=self.result,
-            differentiable=converged & (condition > _CONDITION) & (margin > _MARGIN),
         )
 
 
