@@ -112,6 +112,23 @@ def test_augmented_lagrangian_inequality_and_equality():
     assert float(lam[0]) == pytest.approx(4 / 3, abs=1e-6)
 
 
+def test_augmented_lagrangian_from_a_bound_the_gradient_leaves():
+    # min -x s.t. c = 1e-3 (1 - x) >= 0 in the box [0, 2]: a constraint whose
+    # gradient is small against the objective's (as V*'s against a cost in tune), so
+    # the first subproblem ends on the bound x = 2 (infeasible), where the Lagrangian's
+    # gradient still points out of the box and no projected step moves; the
+    # multipliers must grow from there, to the closed form x* = 1 with multiplier
+    # 1000 (grad f = -1 = -lambda * grad c, grad c = -1e-3)
+    def half_line(x):
+        return -x[0], jnp.array([1e-3 * (1.0 - x[0])]), jnp.asarray(True), ()
+
+    s = _run(half_line, [1.5], [0.0], [2.0], jnp.zeros(1, bool))
+    assert int(s.status) == opt.CONVERGED
+    assert abs(float(s.x[0]) - 1.0) <= 1e-5  # ctol 1e-8 on c = 1e-3 (1 - x)
+    _, _, lam = opt.lagrangian(s.f, s.gf, s.c, s.jc, s.lam, s.rho, jnp.zeros(1, bool))
+    assert float(lam[0]) == pytest.approx(1000.0, rel=1e-6)
+
+
 def test_reasons_for_stopping():
     # a start where the objective fails; a kink the line search cannot descend
     # through (|x| at 0 with the minimum there: converged only if the projected
