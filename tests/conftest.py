@@ -27,3 +27,37 @@ _LONGEST_FIRST = ("test_notebooks.py", "test_simulate.py", "test_tuning.py")
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+# `JAXWHEEL_COMPILE_LOG=DIR` writes, per worker, the seconds each test spent tracing,
+# lowering and compiling (JAX's monitoring events): where the suite's time goes.
+_COMPILE_LOG = os.environ.get("JAXWHEEL_COMPILE_LOG")
+if _COMPILE_LOG:
+    import collections
+    import json
+
+    import jax.monitoring
+    import pytest
+
+    _compile = collections.defaultdict(float)
+    _current = ["<collection>"]
+
+    def _listener(event, duration, **kwargs):
+        if event.startswith("/jax/core/compile/"):
+            _compile[(_current[0], event.rsplit("/", 1)[-1])] += duration
+
+    jax.monitoring.register_event_duration_secs_listener(_listener)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current[0] = item.nodeid
+        yield
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        rows = collections.defaultdict(dict)
+        for (test, event), seconds in _compile.items():
+            rows[test][event] = seconds
+        pathlib.Path(_COMPILE_LOG).mkdir(parents=True, exist_ok=True)
+        path = pathlib.Path(_COMPILE_LOG) / f"{worker}.json"
+        path.write_text(json.dumps(rows, indent=1))

@@ -48,6 +48,7 @@ from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_float
 from .._wheelset.params import field_names, WheelsetParams
 
 
@@ -437,33 +438,33 @@ def classify_points(
         sigma,
         failed,
         _Thresholds(
-            rtol=float(rtol),
-            atol=float(atol),
+            rtol=traced_float(rtol),
+            atol=traced_float(atol),
             max_period=max_period,
             min_points=min_points,
             amplitude_component=amplitude_component,
-            amplitude_tol=float(amplitude_tol),
-            decay_fraction=float(decay_fraction),
-            zero_tol=float(zero_tol),
-            confidence=float(confidence),
-            curve_tol=float(curve_tol),
-            mirror_quantile=float(mirror_quantile),
+            amplitude_tol=traced_float(amplitude_tol),
+            decay_fraction=traced_float(decay_fraction),
+            zero_tol=traced_float(zero_tol),
+            confidence=traced_float(confidence),
+            curve_tol=traced_float(curve_tol),
+            mirror_quantile=traced_float(mirror_quantile),
         ),
     )
 
 
 class _Thresholds(eqx.Module):
-    rtol: float = eqx.field(static=True)
-    atol: float = eqx.field(static=True)
+    rtol: Float[Array, ""]
+    atol: Float[Array, ""]
     max_period: int = eqx.field(static=True)
     min_points: int = eqx.field(static=True)
     amplitude_component: int | None = eqx.field(static=True)
-    amplitude_tol: float = eqx.field(static=True)
-    decay_fraction: float = eqx.field(static=True)
-    zero_tol: float = eqx.field(static=True)
-    confidence: float = eqx.field(static=True)
-    curve_tol: float = eqx.field(static=True)
-    mirror_quantile: float = eqx.field(static=True)
+    amplitude_tol: Float[Array, ""]
+    decay_fraction: Float[Array, ""]
+    zero_tol: Float[Array, ""]
+    confidence: Float[Array, ""]
+    curve_tol: Float[Array, ""]
+    mirror_quantile: Float[Array, ""]
 
 
 @eqx.filter_jit

@@ -44,6 +44,7 @@ from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from .._misc.custom_types import Array, ArrayLike, Bool, Float
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_float
 from .._misc.user_warning import warn_user
 from .._wheelset.params import WheelsetParams
 
@@ -628,8 +629,9 @@ class FilippovFlow(eqx.Module):
 
     system: WheelsetParams | AbstractFilippovSystem
     solver: EventDrivenSolver = EventDrivenSolver()
-    rtol: float = eqx.field(static=True, default=1e-7)
-    atol: float = eqx.field(static=True, default=1e-7)
+    # traced: a new tolerance reuses the compiled flow
+    rtol: float = eqx.field(default=1e-7, converter=traced_float)
+    atol: float = eqx.field(default=1e-7, converter=traced_float)
     max_steps: int = eqx.field(static=True, default=1_000_000)
     max_events: int = eqx.field(static=True, default=4096)
     max_step: float | None = eqx.field(static=True, default=None)

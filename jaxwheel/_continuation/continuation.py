@@ -23,6 +23,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int, PyTree
 
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_float, traced_numbers
 from .lens import as_lens, Where
 
 
@@ -109,10 +110,6 @@ class ContinuationStop(eqx.Enumeration):
         "repeats after half its returns, an asymmetric branch a symmetric cycle (the "
         "period-doubling or symmetry-breaking point, see `switch_branch`)."
     )
-
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
 @pretty_repr
@@ -218,12 +215,12 @@ class PseudoArclength(AbstractContinuationAlgorithm):
     """
 
     # Array leaves, so that new step sizes do not recompile the loop.
-    ds: Array = eqx.field(default=0.01, converter=_as_float)
-    ds_min: Array = eqx.field(default=1e-8, converter=_as_float)
-    ds_max: Array = eqx.field(default=0.1, converter=_as_float)
-    theta: Array = eqx.field(default=0.5, converter=_as_float)
-    grow: Array = eqx.field(default=1.5, converter=_as_float)
-    shrink: Array = eqx.field(default=0.5, converter=_as_float)
+    ds: Array = eqx.field(default=0.01, converter=traced_float)
+    ds_min: Array = eqx.field(default=1e-8, converter=traced_float)
+    ds_max: Array = eqx.field(default=0.1, converter=traced_float)
+    theta: Array = eqx.field(default=0.5, converter=traced_float)
+    grow: Array = eqx.field(default=1.5, converter=traced_float)
+    shrink: Array = eqx.field(default=0.5, converter=traced_float)
     fast_steps: int = eqx.field(default=4, static=True)
     solver: optx.AbstractRootFinder = optx.Newton(rtol=1e-10, atol=1e-10)
     refine_solver: optx.AbstractRootFinder = optx.Newton(rtol=1e-12, atol=1e-12)
@@ -750,16 +747,6 @@ def _continuation_impl(
 _continuation_jit = eqx.filter_jit(_continuation_impl)
 
 
-def _float_leaves(tree: PyTree) -> PyTree:
-    # Python floats would be static under `filter_jit` (a retrace per value).
-    return jtu.tree_map(
-        lambda leaf: (
-            jnp.asarray(leaf, dtype=float) if isinstance(leaf, float) else leaf
-        ),
-        tree,
-    )
-
-
 def continuation(
     f: Field,
     x0: ArrayLike,
@@ -848,7 +835,7 @@ def continuation(
     x0 = jnp.asarray(x0, dtype=float)
     if x0.ndim != 1:
         raise ValueError(f"x0 must be a 1-D array, got shape {x0.shape}.")
-    params = _float_leaves(params)
+    params = traced_numbers(params)
     where = as_lens(where, params)
     mu0 = jnp.asarray(where(params), dtype=float)
     if mu0.shape != ():

@@ -31,7 +31,7 @@ written in place and never copied per iteration.
 
 import functools
 from fractions import Fraction
-from typing import Any
+from typing import Any, NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -144,12 +144,22 @@ class GeneralSection(eqx.Module):
             raise ValueError(f"direction must be -1, 0 or 1, got {self.direction}.")
 
 
-class _Options(eqx.Module):
-    """Static run options of the loop."""
+def _traced_float(value):
+    return jnp.asarray(value, dtype=jnp.result_type(float))
 
-    rtol: float = eqx.field(static=True)
-    atol: float = eqx.field(static=True)
-    max_steps: int = eqx.field(static=True)
+
+def _traced_int(value):
+    return jnp.asarray(value, dtype=jnp.int32)
+
+
+class _Options(eqx.Module):
+    """Run options of the loop. The tolerances and the step limit are arrays, traced
+    under `jit` (a new value reuses the compiled loop); the other fields fix buffer
+    shapes and code paths, so they are static."""
+
+    rtol: Any = eqx.field(converter=_traced_float)
+    atol: Any = eqx.field(converter=_traced_float)
+    max_steps: Any = eqx.field(converter=_traced_int)
     max_events: int = eqx.field(static=True)
     num_saves: int = eqx.field(static=True)
     record_events: bool = eqx.field(static=True)
@@ -407,28 +417,44 @@ def _horner(coeffs, s):
     return value
 
 
-def _lane_step(
-    lane: _Lane,
-    system: AbstractFilippovSystem,
-    t_end,
-    transient,
-    num_target,
-    save_ts,
-    section: GeneralSection | None,
-    alg: EventDrivenSolver,
-    opts: _Options,
-) -> _Lane:
-    solver = alg.solver
-    tableau = solver.tableau
-    order = solver.order(None)
-    dtype = lane.t.dtype
-    active = ~lane.done
-    any_stick = eqxi.unvmap_any(active & (lane.mode == 0))
-    modef = lane.mode.astype(dtype)
-    f = lambda x: system.field(x, modef)  # noqa: E731
+class _Step(NamedTuple):
+    """One Runge-Kutta step of a lane and the controller's verdict on it."""
 
-    # step size: never past the end time, and never past more than `saves_per_step`
-    # save times, so that every save time is interpolated inside one step
+    dt: Any  # the step taken
+    dt_to_end: Any
+    y1: Any
+    f1: Any  # the field at y1 (FSAL)
+    accept: Any
+    finite: Any
+    proposal: Any  # the next step size
+    coeffs: Any  # the dense output's coefficients, per component, in s = theta / dt
+    svals: Any  # the event sample points in s
+
+    def dense(self, s):
+        return tuple(_horner(cs, s) for cs in self.coeffs)
+
+
+class _Switch(NamedTuple):
+    """The first event of an accepted step (placeholders where there is none)."""
+
+    has_event: Any
+    s_end: Any  # where the step ends, in s: the event, or 1
+    t_new: Any
+    x_new: Any  # the state the next step starts from
+    x_event: Any
+    mode_after: Any
+    kind: Any
+    f_event: Any  # the field at x_event in mode_after
+
+
+def _take_step(lane: _Lane, f, t_end, save_ts, alg: EventDrivenSolver, opts) -> _Step:
+    """Step and control: an explicit Runge-Kutta step of the current mode's field,
+    never past the end time nor past more than `saves_per_step` save times (so
+    that every save time is interpolated inside one step), and the ode45-style
+    step-size proposal bounded by the lane's stability bound."""
+    solver = alg.solver
+    order = solver.order(None)
+    active = ~lane.done
     dt_to_end = t_end - lane.t
     dt = jnp.minimum(lane.dt, dt_to_end)
     clipped = lane.dt >= dt_to_end
@@ -445,7 +471,7 @@ def _lane_step(
     # finished lanes step with a harmless dt so that nothing becomes NaN
     dt = jnp.where(active & (dt > 0), dt, 1e-6)
 
-    y1, y_error, stages, f1 = _rk_step(tableau, f, lane.x, lane.f0, dt)
+    y1, y_error, stages, f1 = _rk_step(solver.tableau, f, lane.x, lane.f0, dt)
     scale = [
         opts.atol + opts.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))
         for a, b in zip(lane.x, y1)
@@ -466,7 +492,6 @@ def _lane_step(
     )
     proposal = jnp.minimum(proposal, lane.dt_max)
 
-    # --- events on the accepted step ---
     # The dense output in the step's normalised time s = theta/dt in [0, 1]: the
     # sample points are constants, and evaluating needs no division. Its
     # coefficients are computed once, here: computed in each branch that uses them
@@ -475,23 +500,30 @@ def _lane_step(
     coeffs = [
         _dense_coefficients(weights, lane.x, y1, stages, dt, c) for c in range(len(y1))
     ]
+    svals = jnp.linspace(0.0, 1.0, alg.event_samples + 1)
+    return _Step(dt, dt_to_end, y1, f1, accept, finite, proposal, coeffs, svals)
 
-    def dense(s):
-        return tuple(_horner(cs, s) for cs in coeffs)
 
-    n = alg.event_samples
-    svals = jnp.linspace(0.0, 1.0, n + 1)
+def _locate_switch(
+    lane: _Lane, system: AbstractFilippovSystem, step: _Step, alg: EventDrivenSolver
+) -> _Switch:
+    """Event location on the accepted step, and the state and mode after it.
 
-    # The event function is s*ydot on side s, F_s - |R| in stick. ydot alone has
-    # its own cheap interpolation, and the creep forces behind R are computed only
-    # when some lane of the batch is stuck (`any_stick` is unbatched, so this is a
-    # real branch even under vmap).
+    The event function is $s\\dot y$ on side $s$, $F_s - |R|$ in stick. $\\dot y$
+    alone has its own cheap interpolation, and the creep forces behind $R$ are
+    computed only when some lane of the batch is stuck (`any_stick` is unbatched,
+    so this is a real branch even under vmap)."""
+    active = ~lane.done
+    any_stick = eqxi.unvmap_any(active & (lane.mode == 0))
+    modef = lane.mode.astype(lane.t.dtype)
+    accept, svals, y1 = step.accept, step.svals, step.y1
+
     def slide_value(s):
-        return modef * _horner(coeffs[1], s)
+        return modef * _horner(step.coeffs[1], s)
 
     def find_stick():
         def stick_value(s):
-            r = system.switching_force(dense(s))
+            r = system.switching_force(step.dense(s))
             return jnp.where(
                 lane.mode == 0, system.stick_bound - jnp.abs(r), slide_value(s)
             )
@@ -510,10 +542,10 @@ def _lane_step(
         ),
     )
     s_end = jnp.where(has_event, s_event, 1.0)  # the event, or the step's end
-    theta_end = dt * s_end
+    theta_end = step.dt * s_end
 
     def at_event():
-        x = dense(s_end)
+        x = step.dense(s_end)
         x = (x[0], jnp.zeros_like(x[1]), *x[2:])
         return (x, *system.after_event(x, lane.mode))
 
@@ -524,32 +556,37 @@ def _lane_step(
             (y1[0], jnp.zeros_like(y1[1]), *y1[2:]),
             lane.mode.astype(mode_shape.dtype),
             jnp.zeros(kind_shape.shape, kind_shape.dtype),
-            f1,
+            step.f1,
         )
 
     # the event state's creep forces and new field, only in steps with an event
     x_event, mode_after, kind, f_event = lax.cond(
         eqxi.unvmap_any(has_event), at_event, no_event
     )
-
     t_new = lane.t + theta_end
     x_new = tuple(jnp.where(has_event, a, b) for a, b in zip(x_event, y1))
-    x_event_arr = _stack(x_event)
+    return _Switch(has_event, s_end, t_new, x_new, x_event, mode_after, kind, f_event)
 
-    # --- saves ---
+
+def _record_saves(lane: _Lane, step: _Step, switch: _Switch, save_ts, opts):
+    """The dense output at the save times inside the step (up to the event)."""
     save_index, save_ys = lane.save_index, lane.save_ys
     if opts.num_saves > 0:
         for _ in range(opts.saves_per_step):
             j = jnp.minimum(save_index, opts.num_saves - 1)
             tj = save_ts[j]
-            take = accept & (save_index < opts.num_saves) & (tj <= t_new)
-            val = _stack(dense(jnp.clip((tj - lane.t) / dt, 0.0, s_end)))
-            save_ys = _write(save_ys, j, take, val)
+            take = step.accept & (save_index < opts.num_saves) & (tj <= switch.t_new)
+            s = jnp.clip((tj - lane.t) / step.dt, 0.0, switch.s_end)
+            save_ys = _write(save_ys, j, take, _stack(step.dense(s)))
             save_index = save_index + take.astype(save_index.dtype)
+    return save_index, save_ys
 
-    # --- event record ---
-    event_overflow = has_event & (lane.num_events >= opts.max_events)
-    record = has_event & ~event_overflow
+
+def _record_event(lane: _Lane, switch: _Switch, opts):
+    """The event record: time, state, kind and mode after, while there is room
+    (`max_events`; an event past it ends the lane with `max_events_reached`)."""
+    overflow = switch.has_event & (lane.num_events >= opts.max_events)
+    record = switch.has_event & ~overflow
     ev_t, ev_x, ev_k, ev_m = (
         lane.event_times,
         lane.event_states,
@@ -558,67 +595,115 @@ def _lane_step(
     )
     if opts.record_events:
         i = jnp.minimum(lane.num_events, opts.max_events - 1)
-        ev_t = _write(ev_t, i, record, t_new)
-        ev_x = _write(ev_x, i, record, x_event_arr)
-        ev_k = _write(ev_k, i, record, kind)
-        ev_m = _write(ev_m, i, record, mode_after)
+        ev_t = _write(ev_t, i, record, switch.t_new)
+        ev_x = _write(ev_x, i, record, _stack(switch.x_event))
+        ev_k = _write(ev_k, i, record, switch.kind)
+        ev_m = _write(ev_m, i, record, switch.mode_after)
     num_events = lane.num_events + record.astype(lane.num_events.dtype)
+    return overflow, record, (ev_t, ev_x, ev_k, ev_m), num_events
 
-    # --- Poincare section ---
-    sec_n, sec_x, sec_t, sec_r, sec_last = (
+
+def _record_section(
+    lane: _Lane,
+    step: _Step,
+    switch: _Switch,
+    record,
+    section: GeneralSection | None,
+    transient,
+    alg: EventDrivenSolver,
+    opts,
+):
+    """Poincare section points crossed in the step, from `transient` on."""
+    sec = (
         lane.section_count,
         lane.section_points,
         lane.section_times,
         lane.section_returns,
         lane.section_last,
     )
-    if opts.section != "none":
-        if opts.section == "paper":
-            # an arrival from y' > 0 with y >= 0 that crosses or sticks (a
-            # returning event does not reach the section: see SigmaKind)
-            hit = record & (lane.mode == 1) & (mode_after != 1) & (x_event[0] >= 0)
-            t_hit, x_hit = t_new, x_event_arr
-        else:
-            c = jnp.asarray(section.normal, dtype=dtype)
-            d = jnp.asarray(section.offset, dtype=dtype)
-            height = lambda x: sum(c[i] * x[i] for i in range(len(x))) - d  # noqa: E731
-            sthetas = jnp.minimum(svals, lax.stop_gradient(s_end))
-            h = height(lax.stop_gradient(dense(sthetas)))
-            # the step starts at its given state and ends at the one the next step
-            # starts from (on an event: ydot = 0 exactly), so no crossing is lost or
-            # counted twice at a step boundary
-            h = h.at[0].set(height(lane.x))
-            h = jnp.where(svals >= s_end, height(lax.stop_gradient(x_new)), h)
-            up = (h[:-1] < 0) & (h[1:] >= 0)
-            down = (h[:-1] > 0) & (h[1:] <= 0)
-            crossing = {1: up, -1: down, 0: up | down}[section.direction]
-            hit = jnp.any(crossing) & accept
-            k_hit = jnp.argmax(crossing)
-            sign = jnp.where(up[k_hit], -1.0, 1.0)  # the bracket must go from + to -
-            s_hit = _locate_if_any(
-                hit,
-                lambda s: sign * height(dense(s)),
-                sthetas,
-                sign * h,
-                k_hit,
-                alg.root_iterations,
-            )
-            t_hit = lane.t + dt * s_hit
-            x_hit = _stack(dense(s_hit))
-        counted = hit & (t_hit >= transient) & (sec_n < opts.num_sections)
-        i = jnp.minimum(sec_n, opts.num_sections - 1)
-        sec_x = _write(sec_x, i, counted, x_hit)
-        sec_t = _write(sec_t, i, counted, t_hit)
-        sec_r = _write(sec_r, i, counted, t_hit - sec_last)
-        sec_n = sec_n + counted.astype(sec_n.dtype)
-        sec_last = jnp.where(hit, t_hit, sec_last)
+    if opts.section == "none":
+        return sec
+    sec_n, sec_x, sec_t, sec_r, sec_last = sec
+    if opts.section == "paper":
+        # an arrival from y' > 0 with y >= 0 that crosses or sticks (a returning
+        # event does not reach the section: see SigmaKind)
+        hit = (
+            record
+            & (lane.mode == 1)
+            & (switch.mode_after != 1)
+            & (switch.x_event[0] >= 0)
+        )
+        t_hit, x_hit = switch.t_new, _stack(switch.x_event)
+    else:
+        dtype = lane.t.dtype
+        svals, s_end = step.svals, switch.s_end
+        c = jnp.asarray(section.normal, dtype=dtype)
+        d = jnp.asarray(section.offset, dtype=dtype)
+        height = lambda x: sum(c[i] * x[i] for i in range(len(x))) - d  # noqa: E731
+        sthetas = jnp.minimum(svals, lax.stop_gradient(s_end))
+        h = height(lax.stop_gradient(step.dense(sthetas)))
+        # the step starts at its given state and ends at the one the next step
+        # starts from (on an event: ydot = 0 exactly), so no crossing is lost or
+        # counted twice at a step boundary
+        h = h.at[0].set(height(lane.x))
+        h = jnp.where(svals >= s_end, height(lax.stop_gradient(switch.x_new)), h)
+        up = (h[:-1] < 0) & (h[1:] >= 0)
+        down = (h[:-1] > 0) & (h[1:] <= 0)
+        crossing = {1: up, -1: down, 0: up | down}[section.direction]
+        hit = jnp.any(crossing) & step.accept
+        k_hit = jnp.argmax(crossing)
+        sign = jnp.where(up[k_hit], -1.0, 1.0)  # the bracket must go from + to -
+        s_hit = _locate_if_any(
+            hit,
+            lambda s: sign * height(step.dense(s)),
+            sthetas,
+            sign * h,
+            k_hit,
+            alg.root_iterations,
+        )
+        t_hit = lane.t + step.dt * s_hit
+        x_hit = _stack(step.dense(s_hit))
+    counted = hit & (t_hit >= transient) & (sec_n < opts.num_sections)
+    i = jnp.minimum(sec_n, opts.num_sections - 1)
+    sec_x = _write(sec_x, i, counted, x_hit)
+    sec_t = _write(sec_t, i, counted, t_hit)
+    sec_r = _write(sec_r, i, counted, t_hit - sec_last)
+    sec_n = sec_n + counted.astype(sec_n.dtype)
+    sec_last = jnp.where(hit, t_hit, sec_last)
+    return sec_n, sec_x, sec_t, sec_r, sec_last
 
-    # --- bookkeeping and stopping ---
+
+def _lane_step(
+    lane: _Lane,
+    system: AbstractFilippovSystem,
+    t_end,
+    transient,
+    num_target,
+    save_ts,
+    section: GeneralSection | None,
+    alg: EventDrivenSolver,
+    opts: _Options,
+) -> _Lane:
+    """One iteration of the loop for one lane: step and control, event location,
+    the records (saves, events, section points), then the status."""
+    active = ~lane.done
+    modef = lane.mode.astype(lane.t.dtype)
+    f = lambda x: system.field(x, modef)  # noqa: E731
+    step = _take_step(lane, f, t_end, save_ts, alg, opts)
+    switch = _locate_switch(lane, system, step, alg)
+    save_index, save_ys = _record_saves(lane, step, switch, save_ts, opts)
+    overflow, record, events, num_events = _record_event(lane, switch, opts)
+    sec_n, sec_x, sec_t, sec_r, sec_last = _record_section(
+        lane, step, switch, record, section, transient, alg, opts
+    )
+
+    # --- status: the end reached, the target count reached, or a failure ---
+    accept, finite, proposal = step.accept, step.finite, step.proposal
     num_steps = lane.num_steps + active.astype(jnp.int32)
-    reached_end = accept & ~has_event & (dt >= dt_to_end)
+    reached_end = accept & ~switch.has_event & (step.dt >= step.dt_to_end)
     reached_target = (num_target > 0) & (sec_n >= num_target)
     result = jnp.where(
-        active & event_overflow, RESULTS.max_events_reached._value, lane.result
+        active & overflow, RESULTS.max_events_reached._value, lane.result
     )
     out_of_steps = active & ~reached_end & ~reached_target
     out_of_steps = out_of_steps & (num_steps >= opts.max_steps) & (result == 0)
@@ -634,15 +719,19 @@ def _lane_step(
     )
     done = lane.done | reached_end | reached_target | (result != 0)
 
-    moved = accept & ~event_overflow
+    moved = accept & ~overflow
     keep = lambda new, old: jnp.where(moved, new, old)  # noqa: E731
+    has_event = switch.has_event
+    f0 = tuple(
+        keep(jnp.where(has_event, a, b), c)
+        for a, b, c in zip(switch.f_event, step.f1, lane.f0)
+    )
+    ev_t, ev_x, ev_k, ev_m = events
     return _Lane(
-        t=keep(t_new, lane.t),
-        x=tuple(keep(a, b) for a, b in zip(x_new, lane.x)),
-        f0=tuple(
-            keep(jnp.where(has_event, a, b), c) for a, b, c in zip(f_event, f1, lane.f0)
-        ),
-        mode=keep(jnp.where(has_event, mode_after, lane.mode), lane.mode),
+        t=keep(switch.t_new, lane.t),
+        x=tuple(keep(a, b) for a, b in zip(switch.x_new, lane.x)),
+        f0=f0,
+        mode=keep(jnp.where(has_event, switch.mode_after, lane.mode), lane.mode),
         dt=jnp.where(active, proposal, lane.dt),
         dt_max=lane.dt_max,
         done=done,

@@ -102,9 +102,9 @@ def _run_section(
         x0 = _check_state(x0, throw=throw)
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0, check=check)
     opts = _Options(
-        rtol=float(rtol),
-        atol=float(atol),
-        max_steps=int(max_steps),
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
         max_events=int(max_events),
         num_saves=0,
         record_events=False,

@@ -20,10 +20,14 @@ ATOL_RANGE = (1e-16, 1e-3)
 
 
 def _check_tolerances(rtol, atol):
+    """Tolerances in their ranges; a ValueError naming the parameter. Traced ones
+    (under the caller's `jit`) pass unchecked."""
     for name, value, (low, high) in (
         ("rtol", rtol, RTOL_RANGE),
         ("atol", atol, ATOL_RANGE),
     ):
+        if isinstance(value, jax.core.Tracer):
+            continue
         value = _check_number(name, value)
         if not (low <= value <= high):
             raise ValueError(f"{name} must be in [{low:g}, {high:g}], got {value!r}.")
@@ -117,6 +121,8 @@ def _check_save_times(ts, t0, t1, dtype):
 
 
 def _check_positive_int(name, value):
+    if isinstance(value, jax.core.Tracer):
+        return
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         if not (isinstance(value, float | np.floating) and float(value).is_integer()):
             raise ValueError(f"{name} must be a positive integer, got {value!r}.")
@@ -233,9 +239,9 @@ def simulate(
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0)
     save_ts = _check_save_times(ts, t0, t1, flat_x0.dtype)
     opts = _Options(
-        rtol=float(rtol),
-        atol=float(atol),
-        max_steps=int(max_steps),
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
         max_events=int(max_events),
         num_saves=int(save_ts.shape[0]),
         record_events=True,

@@ -56,11 +56,11 @@ from .._engine.poincare import _run_section, section_state
 from .._engine.system import AbstractFilippovSystem
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from .._misc.repr import pretty_repr
+from .._misc.traced import as_float_leaves, traced_numbers
 from .._stationary.hopf import boundary_hopf
 from .._wheelset.params import check_params, WheelsetParams
 from .shooting import (
     _Z,
-    as_float_leaves,
     at,
     measure,
     newton,
@@ -639,7 +639,7 @@ def _critical_speed(params, where, start_speed, guess, transient, start, alg, ho
                 solver=alg.shooting.solver,
                 section=None,
                 max_steps=alg.shooting.max_steps,
-                max_events=alg.shooting.max_steps,
+                max_events=alg.shooting.max_events,
                 throw=False,
                 t0=0.0,
                 check=False,  # critical_speed checked them
@@ -773,6 +773,6 @@ def critical_speed(
         guess,
         jnp.asarray(transient, dtype=float),
         start,
-        search,
+        traced_numbers(search),
         jnp.asarray(bool(hopf)),
     )

@@ -30,8 +30,9 @@ from .._engine.poincare import _run_section
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
+from .._misc.traced import as_float_leaves, traced_float, traced_numbers
 from .._wheelset.params import check_params, WheelsetParams
-from .shooting import _Z, as_float_leaves, measure, newton, Shooting, ShootingResult
+from .shooting import _Z, measure, newton, Shooting, ShootingResult
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
@@ -164,7 +165,7 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
             solver=sh.solver,
             section=None,
             max_steps=sh.max_steps,
-            max_events=sh.max_steps,
+            max_events=sh.max_events,
             throw=False,
             t0=0.0,
             check=False,  # hunting_cycle checked them
@@ -264,6 +265,9 @@ def hunting_cycle(
     if not np.isfinite(transient) or transient < 0:
         raise ValueError(f"transient must be finite and >= 0, got {transient}.")
     params = check_params(as_float_leaves(params))
+    # traced: a new transient or tolerance reuses the compiled kernel
+    transient = traced_float(transient)
+    shooting = traced_numbers(shooting)
     guess = jnp.asarray(_DEFAULT_STATE if guess is None else guess, dtype=float)
     if guess.shape[-1:] not in ((3,), (4,)):
         raise ValueError(
@@ -271,6 +275,6 @@ def hunting_cycle(
             f"shape {guess.shape}."
         )
     if guess.shape[-1] == 4:
-        return _hunting_cycle(params, None, guess, float(transient), int(k), shooting)
+        return _hunting_cycle(params, None, guess, transient, int(k), shooting)
     x0 = jnp.asarray(_DEFAULT_STATE, dtype=float)
-    return _hunting_cycle(params, guess, x0, float(transient), int(k), shooting)
+    return _hunting_cycle(params, guess, x0, transient, int(k), shooting)

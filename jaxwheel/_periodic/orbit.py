@@ -59,7 +59,6 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
 from .._continuation.continuation import (
-    _as_float,
     AbstractBranch,
     AbstractContinuationAlgorithm,
     bifurcation_name as bifurcation_name,
@@ -70,13 +69,13 @@ from .._continuation.lens import as_lens, Where
 from .._engine.poincare import section_state
 from .._engine.system import AbstractFilippovSystem
 from .._misc.repr import pretty_repr
+from .._misc.traced import as_float_leaves, traced_float, traced_numbers
 from .._misc.user_warning import warn_user
 from .._wheelset.params import check_params, WheelsetParams
 from .hunting_cycle import cycle_result, HuntingCycle
 from .shooting import (
     _Run,
     _Z,
-    as_float_leaves as _as_float_leaves,
     newton,
     period_events,
     run_lane,  # noqa: F401 (re-exported for the older import path)
@@ -99,9 +98,9 @@ def _prepare(params):
     """Checked float parameters and the default parameter direction (the speed of a
     wheelset; none for another Filippov system)."""
     if isinstance(params, WheelsetParams):
-        params = _as_float_leaves(check_params(params))
+        params = as_float_leaves(check_params(params))
         return params, _lens_direction(params, _speed)
-    params = _as_float_leaves(params)
+    params = as_float_leaves(params)
     zeros = jtu.tree_map(
         lambda leaf: jnp.zeros_like(leaf) if eqx.is_inexact_array(leaf) else leaf,
         params,
@@ -328,10 +327,15 @@ def _evaluate(z, params, dparams, k, alg: Shooting) -> _MapEval:
 
 
 @eqx.filter_jit
-def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
+def _correct_kernel(u_pred, normal, params, where, k: int, alg: Shooting):
     params = jax.lax.stop_gradient(params)
     sol = newton(u_pred, normal, normal @ u_pred, params, where, k, alg)
     return sol.u, sol.steps, sol.result
+
+
+def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
+    # traced tolerances and times: a new value reuses the compiled Newton
+    return _correct_kernel(u_pred, normal, params, where, k, traced_numbers(alg))
 
 
 def _newton(z, params, dparams, k, alg: Shooting):
@@ -588,12 +592,12 @@ class CycleContinuation(AbstractContinuationAlgorithm):
         ([`jaxwheel.Shooting`][]).
     """
 
-    ds: Array = eqx.field(default=0.05, converter=_as_float)
-    ds_min: Array = eqx.field(default=1e-5, converter=_as_float)
-    ds_max: Array = eqx.field(default=0.5, converter=_as_float)
-    theta: Array = eqx.field(default=0.5, converter=_as_float)
-    grow: Array = eqx.field(default=1.5, converter=_as_float)
-    shrink: Array = eqx.field(default=0.5, converter=_as_float)
+    ds: Array = eqx.field(default=0.05, converter=traced_float)
+    ds_min: Array = eqx.field(default=1e-5, converter=traced_float)
+    ds_max: Array = eqx.field(default=0.5, converter=traced_float)
+    theta: Array = eqx.field(default=0.5, converter=traced_float)
+    grow: Array = eqx.field(default=1.5, converter=traced_float)
+    shrink: Array = eqx.field(default=0.5, converter=traced_float)
     fast_steps: int = eqx.field(default=3, static=True)
     max_corrector_steps: int = 8
     max_turn: float = 0.6

@@ -91,11 +91,12 @@ class Shooting(eqx.Module):
         from 1, a warning says the multipliers (and bifurcations detected from them)
         are not trustworthy.
     - `solver`: the event-driven integrator.
-    - `max_steps`, `max_events`: limits of one integration (static).
+    - `max_steps`, `max_events`: limits of one integration (`max_events` is the size
+        of the event record, so a new value compiles again).
     """
 
-    rtol: float = eqx.field(default=1e-10, static=True)
-    atol: float = eqx.field(default=1e-10, static=True)
+    rtol: float = 1e-10
+    atol: float = 1e-10
     newton_rtol: float = 1e-9
     newton_atol: float = 1e-12
     max_iterations: int = 30
@@ -114,9 +115,9 @@ class Shooting(eqx.Module):
 
     def _options(self, k: int) -> _Options:
         return _Options(
-            rtol=float(self.rtol),
-            atol=float(self.atol),
-            max_steps=int(self.max_steps),
+            rtol=self.rtol,
+            atol=self.atol,
+            max_steps=self.max_steps,
             max_events=int(self.max_events),
             num_saves=0,
             record_events=True,
@@ -139,19 +140,6 @@ class Shooting(eqx.Module):
 
     def _weights(self, z):
         return self.newton_atol + self.newton_rtol * np.abs(z)
-
-
-def as_float_leaves(params):
-    # Python floats would be static under `filter_jit` (a recompilation per value).
-    return jtu.tree_map(
-        lambda leaf: (
-            jnp.asarray(leaf, dtype=float)
-            if isinstance(leaf, float | int | np.ndarray | jax.Array)
-            and not isinstance(leaf, bool)
-            else leaf
-        ),
-        params,
-    )
 
 
 def system_of(params) -> AbstractFilippovSystem:

@@ -31,6 +31,7 @@ from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from .._misc.autodiff import forward_gradient_rule
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_float
 from .._wheelset.coefficients import Coefficients
 from .._wheelset.params import check_params, WheelsetParams
 
@@ -111,9 +112,9 @@ class Response(eqx.Module):
 
 class _ResponseOptions(eqx.Module):
     quantity: str = eqx.field(static=True)
-    start: float = eqx.field(static=True)
-    end: float = eqx.field(static=True)
-    opts: _Options = eqx.field(static=True)
+    start: Float[Array, ""]
+    end: Float[Array, ""]
+    opts: _Options
     solver: EventDrivenSolver = EventDrivenSolver()
 
 
@@ -247,13 +248,16 @@ def rms_response(
         jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=float), params)
     )
     opts = _Options(
-        rtol=float(rtol),
-        atol=float(atol),
-        max_steps=int(max_steps),
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
         max_events=int(max_events),
         num_saves=2,
         record_events=True,
         num_sections=0,
         section="none",
     )
-    return _response(params, x0, _ResponseOptions(quantity, start, end, opts, solver))
+    window = _ResponseOptions(
+        quantity, traced_float(start), traced_float(end), opts, solver
+    )
+    return _response(params, x0, window)

@@ -9,10 +9,7 @@ import numpy as np
 
 from .._misc.custom_types import Array, ScalarLike
 from .._misc.repr import pretty_repr
-
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+from .._misc.traced import traced_float
 
 
 # field name -> (rule, human description); rule is "positive" or "nonnegative".
@@ -87,20 +84,20 @@ class WheelsetParams(eqx.Module):
     ```
     """
 
-    speed: Array = eqx.field(default=50.0, converter=_as_float)
-    mass: Array = eqx.field(default=1022.0, converter=_as_float)
-    yaw_inertia: Array = eqx.field(default=678.0, converter=_as_float)
-    half_gauge: Array = eqx.field(default=0.75, converter=_as_float)
-    creep_constant: Array = eqx.field(default=6.5630e6, converter=_as_float)
-    spring_stiffness: Array = eqx.field(default=1.0e6, converter=_as_float)
-    lateral_contact: Array = eqx.field(default=0.54219, converter=_as_float)
-    longitudinal_contact: Array = eqx.field(default=0.60252, converter=_as_float)
-    rolling_radius: Array = eqx.field(default=0.4572, converter=_as_float)
-    conicity: Array = eqx.field(default=0.15, converter=_as_float)
-    adhesion_force: Array = eqx.field(default=1.0e4, converter=_as_float)
-    friction_velocity_scale: Array = eqx.field(default=50.0, converter=_as_float)
-    static_friction: Array = eqx.field(default=1200.0, converter=_as_float)
-    kinetic_friction: Array = eqx.field(default=1000.0, converter=_as_float)
+    speed: Array = eqx.field(default=50.0, converter=traced_float)
+    mass: Array = eqx.field(default=1022.0, converter=traced_float)
+    yaw_inertia: Array = eqx.field(default=678.0, converter=traced_float)
+    half_gauge: Array = eqx.field(default=0.75, converter=traced_float)
+    creep_constant: Array = eqx.field(default=6.5630e6, converter=traced_float)
+    spring_stiffness: Array = eqx.field(default=1.0e6, converter=traced_float)
+    lateral_contact: Array = eqx.field(default=0.54219, converter=traced_float)
+    longitudinal_contact: Array = eqx.field(default=0.60252, converter=traced_float)
+    rolling_radius: Array = eqx.field(default=0.4572, converter=traced_float)
+    conicity: Array = eqx.field(default=0.15, converter=traced_float)
+    adhesion_force: Array = eqx.field(default=1.0e4, converter=traced_float)
+    friction_velocity_scale: Array = eqx.field(default=50.0, converter=traced_float)
+    static_friction: Array = eqx.field(default=1200.0, converter=traced_float)
+    kinetic_friction: Array = eqx.field(default=1000.0, converter=traced_float)
 
     def __check_init__(self):
         for name, rule in _RULES.items():
