@@ -355,6 +355,29 @@ def test_no_retrace_for_new_values(monkeypatch):
         p = P.replace(speed=speed, conicity=conicity)
         jax.block_until_ready(jw.poincare(p, x0, transient=0.5, n_points=3))
     assert len(traces) == 2
+    # tolerances, step limits and times are traced values too (issue 16 item 5)
+    p = P.replace(speed=50.0)
+    runs = [
+        jw.simulate(p, x0, t1, rtol=tol, atol=tol, max_steps=m, max_events=77)
+        for tol, t1, m in (
+            (1e-6, 1.0, 10**5),
+            (1e-9, 1.0, 2 * 10**5),
+            (1e-12, 1.0, 10**6),
+        )
+    ]
+    short = jw.simulate(
+        p, x0, 0.7, rtol=1e-9, atol=1e-9, max_steps=5, max_events=77, throw=False
+    )
+    jax.block_until_ready((runs, short))
+    assert len(traces) == 2
+    # ... and used: more steps and a smaller error (against the 1e-12 run) at the
+    # tighter tolerance, and the step limit of 5 stops the run
+    steps = [int(r.stats.num_steps) for r in runs]
+    assert steps[0] < steps[1] < steps[2]
+    error = [float(jnp.max(jnp.abs(r.x_final - runs[2].x_final))) for r in runs[:2]]
+    assert error[1] < 1e-2 * error[0]
+    assert int(short.result._value) == jw.RESULTS.max_steps_reached._value
+    assert int(short.stats.num_steps) == 5
 
 
 @pytest.mark.parametrize(

@@ -56,6 +56,26 @@ def test_hunting_cycle_matches_model_reference():
     assert np.all(np.abs(np.asarray(c.map_multipliers)) < 1)
 
 
+def test_new_transient_and_tolerances_reuse_the_compiled_cycle():
+    # Issue 16 item 5: the transient, the tolerances and Newton's options are traced
+    # values, so equinox's cache of the kernel does not grow; the values are used:
+    # the cycle found at 1e-8 differs from the default one (1e-10) by about the
+    # integration error, not by 0 and not by more than 1e-6 relative.
+    from jaxwheel._periodic.hunting_cycle import _hunting_cycle
+
+    default = jw.hunting_cycle(P50)
+    size = _hunting_cycle._cached._cache_size()
+    later = jw.hunting_cycle(P50, transient=25.0)
+    loose = jw.hunting_cycle(
+        P50, shooting=jw.Shooting(rtol=1e-8, atol=1e-8, newton_rtol=1e-8)
+    )
+    assert _hunting_cycle._cached._cache_size() == size
+    # another transient starts Newton elsewhere on the same cycle
+    assert float(later.amplitude) == pytest.approx(float(default.amplitude), rel=1e-9)
+    change = abs(float(loose.amplitude) / float(default.amplitude) - 1)
+    assert 0 < change < 1e-6
+
+
 def test_cycle_jacobian_against_finite_differences():
     jac = jax.jacfwd(_cycle_measures)(P50)
     for name, h in STEPS.items():

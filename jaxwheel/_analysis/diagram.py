@@ -39,6 +39,7 @@ from .._engine.poincare import _run_section
 from .._engine.solution import RESULTS
 from .._misc.custom_types import Array, Float, Int
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_numbers
 from .._misc.user_warning import warn_user
 from .._wheelset.params import field_names, WheelsetParams
 from .classify import (
@@ -492,17 +493,18 @@ def _read_classification(ds) -> Classification | None:
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class _Run:
+class _Run(eqx.Module):
+    # the floats are traced inside the chunk kernels (`traced_numbers`): a new
+    # transient, time or tolerance reuses them
     transient: float
-    samples: int
+    samples: int = eqx.field(static=True)
     t_max: float
     rtol: float
     atol: float
     solver: EventDrivenSolver
-    parameter: str
-    max_steps: int
-    max_events: int
+    parameter: str = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    max_events: int = eqx.field(static=True)
 
 
 def _with_value(base: WheelsetParams, parameter: str, values):
@@ -762,7 +764,7 @@ def diagram(
                 v_in, x_in = _shard_lanes(
                     (jnp.asarray(vals), 1), (jnp.asarray(x[take]), 0)
                 )
-                res = _sweep_chunk(base, v_in, x_in, partner, run)
+                res = _sweep_chunk(base, v_in, x_in, partner, traced_numbers(run))
                 res = [np.asarray(a)[: stop - start, :nlanes] for a in res]
                 saved = store.save("sweep", index, res)
             pieces.append(saved)
@@ -793,7 +795,7 @@ def diagram(
                 v_in, x_in = _shard_lanes(
                     (jnp.asarray(vals_all[idx]), 0), (jnp.asarray(x_all[idx]), 0)
                 )
-                res = _independent_chunk(base, v_in, x_in, run)
+                res = _independent_chunk(base, v_in, x_in, traced_numbers(run))
                 count = (stop - start) * nic
                 res = [
                     np.asarray(a)[:count].reshape((stop - start, nic) + a.shape[1:])
