@@ -39,7 +39,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._engine.integrate import EventDrivenSolver
-from .._engine.simulate import as_results, broadcast_inputs, maybe_throw, simulate
+from .._engine.simulate import (
+    as_results,
+    broadcast_inputs,
+    broadcast_lanes,
+    maybe_throw,
+    simulate,
+)
 from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
 from .._misc.custom_types import Array, ArrayLike, Bool, Float
@@ -831,5 +837,5 @@ def _broadcast_state(params, x0):
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
     if isinstance(params, AbstractFilippovSystem):
         return x0
-    batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
-    return jnp.broadcast_to(x0, batch + x0.shape[-1:])
+    batch, _, _, flat_x0 = broadcast_lanes(params, x0)
+    return flat_x0.reshape(batch + x0.shape[-1:])

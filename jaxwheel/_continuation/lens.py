@@ -18,6 +18,12 @@ Where: TypeAlias = Callable[[PyTree], Any] | str
 field name, `"conicity"` (the same lens)."""
 
 
+def _speed(p):
+    # the default lens of the studies in the speed (one function, so that their
+    # compilations, keyed on the lens, are shared)
+    return p.speed
+
+
 class _FieldLens:
     # A named lens: `_FieldLens("conicity")(p)` is `p.conicity` (or `p["conicity"]`
     # for a mapping). Equal by name, so two spellings of one parameter hash alike.

@@ -141,6 +141,23 @@ def maybe_throw(result: RESULTS, token, throw: bool):
     )
 
 
+def broadcast_lanes(params: WheelsetParams, x0):
+    """Broadcast batched parameters and states to a common batch shape and flatten
+    both to lanes (the one place the parameters meet the states' batch).
+
+    **Returns:** `(batch, n, flat_params, flat_x0)`: the common batch shape, the
+    number of lanes $n$, the parameters with every leaf of shape `(n,)` and the
+    states, shape `(n, d)` (`d = x0.shape[-1]`)."""
+    x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
+    batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
+    n = int(np.prod(batch, dtype=int))
+    flat_params = jax.tree_util.tree_map(
+        lambda leaf: jnp.broadcast_to(leaf, batch).reshape(n), params
+    )
+    flat_x0 = jnp.broadcast_to(x0, batch + x0.shape[-1:]).reshape((n,) + x0.shape[-1:])
+    return batch, n, flat_params, flat_x0
+
+
 def broadcast_inputs(
     params: WheelsetParams | AbstractFilippovSystem, x0, *, check: bool = True
 ):
@@ -156,14 +173,9 @@ def broadcast_inputs(
         return batch, n, params, x0.reshape(n, 4), False
     if check:
         params = check_params(params)
-    batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
-    n = int(np.prod(batch, dtype=int))
-    flat_params = jax.tree_util.tree_map(
-        lambda leaf: jnp.broadcast_to(leaf, batch).reshape(n), params
-    )
-    flat_x0 = jnp.broadcast_to(x0, batch + (4,)).reshape(n, 4)
+    batch, n, flat_params, flat_x0 = broadcast_lanes(params, x0)
     system = WheelsetSystem(Coefficients.of(flat_params))
-    return batch, n, system, flat_x0, True
+    return batch, n, system, flat_x0.reshape(n, 4), True
 
 
 def simulate(

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._wheelset.params import WheelsetParams
+from .simulate import broadcast_lanes
 
 
 def sweep(
@@ -55,13 +56,7 @@ def sweep(
     """
     if int(chunk_size) != chunk_size or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size}.")
-    x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
-    batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
-    n = int(np.prod(batch, dtype=int))
-    flat_params = jax.tree_util.tree_map(
-        lambda leaf: jnp.broadcast_to(leaf, batch).reshape(n), params
-    )
-    flat_x0 = jnp.broadcast_to(x0, batch + (4,)).reshape(n, 4)
+    batch, n, flat_params, flat_x0 = broadcast_lanes(params, x0)
     chunks = []
     bar = None
     if progress:

@@ -66,7 +66,7 @@ from .._continuation.continuation import (
     ContinuationStop,
     SpecialPoint,
 )
-from .._continuation.lens import as_lens, Where
+from .._continuation.lens import _speed, as_lens, Where
 from .._engine.poincare import section_state
 from .._engine.system import AbstractFilippovSystem
 from .._misc.repr import pretty_repr
@@ -84,10 +84,6 @@ from .shooting import (
     ShootingResult,
     system_of as _system,
 )
-
-
-def _speed(p):
-    return p.speed
 
 
 # ---------------------------------------------------------------------------------

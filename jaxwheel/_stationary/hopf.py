@@ -26,8 +26,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Complex, Float, PyTree
 
-from .._continuation.continuation import lens_mask, set_by_mask
-from .._continuation.lens import as_lens, Where
+from .._continuation.continuation import _sorted_eigenvalues, lens_mask, set_by_mask
+from .._continuation.lens import _speed, as_lens, Where
 from .._misc.repr import pretty_repr
 from .._wheelset.model import mode_field
 from .._wheelset.params import check_params, WheelsetParams
@@ -36,10 +36,6 @@ from .lyapunov_coefficient import first_lyapunov_coefficient, LyapunovCoefficien
 
 _NUM_SEARCH = 64  # grid points of the sign-change search for the Newton guess
 _DEFAULT_SOLVER = optx.Newton(rtol=1e-12, atol=1e-12)
-
-
-def _speed(p):
-    return p.speed
 
 
 def _conicity(p):
@@ -112,11 +108,6 @@ def critical_eigenvalue(eigenvalues: Complex[Array, "... n"]) -> Complex[Array, 
 def _critical_ratio(jac: Float[Array, "n n"]) -> Float[Array, ""]:
     lam = critical_eigenvalue(jnp.linalg.eigvals(jac))
     return lam.real / lam.imag
-
-
-def _sorted_eigenvalues(jac: Float[Array, "n n"]) -> Complex[Array, " n"]:
-    eig = jnp.linalg.eigvals(jac)
-    return eig[jnp.argsort(-eig.real)]
 
 
 def _boundary_equilibria(params: WheelsetParams):

@@ -14,17 +14,18 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Complex, Float
 
-from .._continuation.continuation import Branch, continuation, PseudoArclength
-from .._continuation.lens import as_lens, Where
+from .._continuation.continuation import (
+    _sorted_eigenvalues,
+    Branch,
+    continuation,
+    PseudoArclength,
+)
+from .._continuation.lens import _speed, as_lens, Where
 from .._misc.repr import pretty_repr
 from .._wheelset.model import mode_field
 from .._wheelset.params import WheelsetParams
 from .equilibria import boundary_equilibria
-from .hopf import _jacobians_at, _sorted_eigenvalues
-
-
-def _speed(p):
-    return p.speed
+from .hopf import _jacobians_at
 
 
 @pretty_repr
