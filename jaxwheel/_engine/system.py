@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from .._misc.repr import pretty_repr
 from .._wheelset.coefficients import Coefficients
 from .._wheelset.contact import creep_forces_parts
-from .._wheelset.model import mode_field_parts, SigmaKind
+from .._wheelset.model import lateral_force_parts, mode_field_parts, SigmaKind
 
 
 @pretty_repr
@@ -223,8 +223,7 @@ class WheelsetSystem(AbstractFilippovSystem):
         return mode_field_parts(x, mode, self.coefficients)
 
     def switching_force(self, x):
-        c = self.coefficients
-        return 2 * creep_forces_parts(*x, c)[1] + c.two_ks * x[0]
+        return lateral_force_parts(x, self.coefficients)
 
     def fast_rate(self, x):
         # at zero creepage the creep law is steepest (its slope F_R/xi_R = C falls
@@ -236,6 +235,6 @@ class WheelsetSystem(AbstractFilippovSystem):
         # one creep-force evaluation serves both R and the new field
         c = self.coefficients
         forces = creep_forces_parts(*x, c)
-        r = 2 * forces[1] + c.two_ks * x[0]
+        r = lateral_force_parts(x, c, forces)
         new, kind = filippov_rule(mode, r, c.static_friction)
         return new, kind, mode_field_parts(x, new.astype(x[0].dtype), c, forces)

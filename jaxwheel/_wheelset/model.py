@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from .._misc.custom_types import ArrayLike, IntScalar, Scalar, State
 from .coefficients import _coefficients
-from .contact import creep_forces, creep_forces_parts
+from .contact import creep_forces_parts
 from .friction import friction_magnitude
 from .params import WheelsetParams
 
@@ -116,7 +116,7 @@ def mode_field_parts(x: tuple, mode, params, forces=None) -> tuple:
         forces = creep_forces_parts(y, ydot, psi, psidot, c)
     fx, fy = forces
     sliding = jnp.abs(mode)
-    lateral = -2 * fy - c.two_ks * y
+    lateral = -lateral_force_parts(x, c, forces)  # -R: every force but friction
     # divide, not multiply by a stored 1/m: in the integrator loop XLA fuses the
     # latter so that the creep law is recomputed per consumer (measured 3x slower)
     yddot = sliding * (lateral - mode * friction_magnitude(ydot, c)) / c.mass
@@ -243,16 +243,21 @@ def lateral_force(x: State, params: WheelsetParams) -> Scalar:
     bool(abs(r) < p.static_friction)  # False: this point of Sigma crosses
     ```
     """
-    _, fy = creep_forces(x, params)
-    return 2 * fy + 2 * params.spring_stiffness * x[..., 0]
+    x = jnp.asarray(x)
+    return lateral_force_parts(tuple(x[..., i] for i in range(4)), params)
 
 
-def lateral_force_parts(x: tuple, params):
-    """[`jaxwheel.lateral_force`][] on the tuple of the state's components."""
+def lateral_force_parts(x: tuple, params, forces=None):
+    r"""[`jaxwheel.lateral_force`][] on the tuple of the state's components: the one
+    place $R = 2F_y + 2K_s y$ is written (the fields, the switching force of
+    `WheelsetSystem` and the rules on $\Sigma$ all call it).
+
+    `params` is a `WheelsetParams` or its `Coefficients`; `forces` optionally gives
+    the creep forces `(F_x, F_y)` at `x` already computed."""
     c = _coefficients(params)
-    y, ydot, psi, psidot = x
-    _, fy = creep_forces_parts(y, ydot, psi, psidot, c)
-    return 2 * fy + c.two_ks * y
+    if forces is None:
+        forces = creep_forces_parts(*x, c)
+    return 2 * forces[1] + c.two_ks * x[0]
 
 
 def classify_on_sigma(
