@@ -116,7 +116,9 @@ def mode_field_parts(x: tuple, mode, params, forces=None) -> tuple:
         forces = creep_forces_parts(y, ydot, psi, psidot, c)
     fx, fy = forces
     sliding = jnp.abs(mode)
-    lateral = -lateral_force_parts(x, c, forces)  # -R: every force but friction
+    # -R, spelt out rather than -lateral_force_parts(...): XLA contracts the
+    # negated sum differently, which moves integrated states by ~1e-6 (measured)
+    lateral = -2 * fy - c.two_ks * y
     # divide, not multiply by a stored 1/m: in the integrator loop XLA fuses the
     # latter so that the creep law is recomputed per consumer (measured 3x slower)
     yddot = sliding * (lateral - mode * friction_magnitude(ydot, c)) / c.mass
