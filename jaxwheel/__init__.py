@@ -72,6 +72,7 @@ from ._engine.solution import (  # noqa: E402
 from ._engine.sweep import sweep as sweep  # noqa: E402
 from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
+    sigma_mode as sigma_mode,
     WheelsetSystem as WheelsetSystem,
 )
 from ._periodic.critical import (  # noqa: E402
@@ -161,7 +162,6 @@ from ._wheelset.model import (  # noqa: E402
     lateral_force as lateral_force,
     Mode as Mode,
     mode_field as mode_field,
-    sigma_mode as sigma_mode,
     SigmaKind as SigmaKind,
     stick_field as stick_field,
     switching_function as switching_function,

@@ -23,10 +23,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .._misc.custom_types import IntScalar, State
 from .._misc.repr import pretty_repr
 from .._wheelset.coefficients import Coefficients
 from .._wheelset.contact import creep_forces_parts
 from .._wheelset.model import lateral_force_parts, mode_field_parts, SigmaKind
+from .._wheelset.params import WheelsetParams
 
 
 @pretty_repr
@@ -158,8 +160,8 @@ def filippov_rule(mode, r, bound):
 
     From side $s = \pm 1$: stick if $|R| < F_s$, else $-s$ (crossing) if $sR > 0$,
     else $s$ (returning). From stick ($s = 0$): $\operatorname{sign}(-R)$."""
-    leave = jnp.where(r < 0, 1, -1)  # the side both fields point to when |R| > F_s
-    arrive = jnp.where(jnp.abs(r) < bound, 0, leave)
+    leave = _leaving_side(r)
+    arrive = sigma_side(r, bound)
     new = jnp.where(mode == 0, leave, arrive).astype(jnp.int32)
     kind = jnp.where(
         mode == 0,
@@ -177,12 +179,23 @@ def filippov_rule(mode, r, bound):
     return new, kind.astype(jnp.int32)
 
 
+def _leaving_side(r):
+    # the side both fields point to when |R| > F_s: sign(-R)
+    return jnp.where(r < 0, 1, -1)
+
+
+def sigma_side(r, bound):
+    r"""The mode motion continues in from a point of $\Sigma$ with force $R$ = `r`:
+    stick if $|R| < F_s$ (`bound`), else $\operatorname{sign}(-R)$ (an int array)."""
+    return jnp.where(jnp.abs(r) < bound, 0, _leaving_side(r))
+
+
 def start_mode(system: AbstractFilippovSystem, x: tuple):
     r"""Mode at the start: $\operatorname{sign}(x_2)$ off $\Sigma$; on $\Sigma$ stick
-    if $|R| < F_s$, else $\operatorname{sign}(-R)$."""
+    if $|R| < F_s$, else $\operatorname{sign}(-R)$. The one implementation of the
+    start rule ([`jaxwheel.initial_mode`][] and [`jaxwheel.sigma_mode`][] call it)."""
     on = (x[0], jnp.zeros_like(x[1]), *x[2:])
-    r = system.switching_force(on)
-    on_sigma = jnp.where(jnp.abs(r) < system.stick_bound, 0, jnp.where(r < 0, 1, -1))
+    on_sigma = sigma_side(system.switching_force(on), system.stick_bound)
     return jnp.where(x[1] == 0, on_sigma, jnp.sign(x[1])).astype(jnp.int32)
 
 
@@ -238,3 +251,31 @@ class WheelsetSystem(AbstractFilippovSystem):
         r = lateral_force_parts(x, c, forces)
         new, kind = filippov_rule(mode, r, c.static_friction)
         return new, kind, mode_field_parts(x, new.astype(x[0].dtype), c, forces)
+
+
+def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
+    r"""The mode in which motion continues from a point of $\Sigma$.
+
+    $$s(x) = \begin{cases} \operatorname{sign}(-R(x)) & |R(x)| \ge F_s \\
+      0\ \text{(stick)} & |R(x)| < F_s \end{cases}$$
+
+    The component $x_2$ is ignored (the point is taken on $\Sigma$): this is
+    [`jaxwheel.initial_mode`][] at $x_2 = 0$.
+
+    **Arguments:**
+
+    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
+    - `params`: a [`jaxwheel.WheelsetParams`][].
+
+    **Returns:** an int32 array of shape `x.shape[:-1]` with values in
+    `{-1, 0, 1}` (a [`jaxwheel.Mode`][] value).
+
+    **Example:**
+
+    ```python
+    jw.sigma_mode(jnp.array([0.001, 0.0, 0.0, 0.0]), jw.WheelsetParams())  # -1
+    ```
+    """
+    x = jnp.asarray(x)
+    on = (x[..., 0], jnp.zeros_like(x[..., 1]), x[..., 2], x[..., 3])
+    return start_mode(WheelsetSystem(Coefficients.of(params)), on)

@@ -251,8 +251,9 @@ def lateral_force(x: State, params: WheelsetParams) -> Scalar:
 
 def lateral_force_parts(x: tuple, params, forces=None):
     r"""[`jaxwheel.lateral_force`][] on the tuple of the state's components: the one
-    place $R = 2F_y + 2K_s y$ is written (the fields, the switching force of
-    `WheelsetSystem` and the rules on $\Sigma$ all call it).
+    place $R = 2F_y + 2K_s y$ is written ([`jaxwheel.lateral_force`][], the
+    switching force of `WheelsetSystem` and its rules on $\Sigma$ call it; the
+    fields spell out $-R$ for the compiled loop's sake, see `mode_field_parts`).
 
     `params` is a `WheelsetParams` or its `Coefficients`; `forces` optionally gives
     the creep forces `(F_x, F_y)` at `x` already computed."""
@@ -305,31 +306,3 @@ def classify_on_sigma(
     )
     leaving = jnp.where(r < 0, SigmaKind.LEAVING_UP, SigmaKind.LEAVING_DOWN)
     return jnp.where(boundary, leaving, kind).astype(jnp.int32)
-
-
-def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
-    r"""The mode in which motion continues from a point of $\Sigma$.
-
-    $$s(x) = \begin{cases} \operatorname{sign}(-R(x)) & |R(x)| \ge F_s \\
-      0\ \text{(stick)} & |R(x)| < F_s \end{cases}$$
-
-    The component $x_2$ is ignored (the point is taken on $\Sigma$).
-
-    **Arguments:**
-
-    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
-    - `params`: a [`jaxwheel.WheelsetParams`][].
-
-    **Returns:** an int32 array of shape `x.shape[:-1]` with values in
-    `{-1, 0, 1}` (a [`jaxwheel.Mode`][] value).
-
-    **Example:**
-
-    ```python
-    jw.sigma_mode(jnp.array([0.001, 0.0, 0.0, 0.0]), jw.WheelsetParams())  # -1
-    ```
-    """
-    r = lateral_force(jnp.asarray(x).at[..., 1].set(0.0), params)
-    return jnp.where(
-        jnp.abs(r) < params.static_friction, 0, jnp.where(r < 0, 1, -1)
-    ).astype(jnp.int32)
