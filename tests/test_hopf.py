@@ -17,10 +17,10 @@ from jaxwheel._stationary.hopf import (
     boundary_hopf_function,
     boundary_lyapunov_coefficient,
     conicity_study,
-    field_plus,
     friction_free_hopf,
     friction_free_params,
     HopfResult,
+    side_field,
     sign_changes,
     smooth_hopf,
 )
@@ -240,7 +240,7 @@ def test_friction_free_hopf_and_linear_jacobian():
             ],
         ]
     )
-    jac = jax.jacfwd(field_plus)(jnp.zeros(4), p)
+    jac = jax.jacfwd(side_field)(jnp.zeros(4), (p, 1.0))
     np.testing.assert_allclose(jac, linear, rtol=1e-12, atol=1e-12)
 
 

@@ -17,6 +17,7 @@ is exactly the smooth Hopf point of $f_+$ at $x_+$ (and of $f_-$ at $x_-$), whic
 why its first Lyapunov coefficient is that of $f_+$ at $x_+$.
 """
 
+import dataclasses
 from collections.abc import Callable
 
 import equinox as eqx
@@ -42,23 +43,13 @@ def _conicity(p):
     return p.conicity
 
 
-def field_plus(x: Float[Array, " 4"], params: WheelsetParams) -> Float[Array, " 4"]:
-    r"""$f_+(x)$ with signature `f(x, params)` (for continuation and $l_1$)."""
-    return mode_field(x, 1.0, params)
-
-
-def field_minus(x: Float[Array, " 4"], params: WheelsetParams) -> Float[Array, " 4"]:
-    r"""$f_-(x)$ with signature `f(x, params)`."""
-    return mode_field(x, -1.0, params)
-
-
-def side_field(side: int) -> Callable:
-    """[`jaxwheel.field_plus`][] for `side=+1`, [`jaxwheel.field_minus`][] for -1."""
-    if side == 1:
-        return field_plus
-    if side == -1:
-        return field_minus
-    raise ValueError(f"side must be +1 or -1, got {side}.")
+def side_field(x: Float[Array, " 4"], args: tuple) -> Float[Array, " 4"]:
+    r"""The side field $f_s(x)$, $s = \pm 1$, in the signature `f(x, args)` of the
+    continuation, the Hopf location and $l_1$, `args = (params, side)`: the side is
+    data, so both sides share a compilation (the one such wrapper of
+    [`jaxwheel.mode_field`][])."""
+    params, side = args
+    return mode_field(x, side, params)
 
 
 class HopfResult(eqx.Enumeration):
@@ -127,8 +118,8 @@ def _boundary_equilibria(params: WheelsetParams):
 
 def _jacobians_at(x_plus, x_minus, params):
     return (
-        jax.jacfwd(field_plus)(x_plus, params),
-        jax.jacfwd(field_minus)(x_minus, params),
+        jax.jacfwd(side_field)(x_plus, (params, 1.0)),
+        jax.jacfwd(side_field)(x_minus, (params, -1.0)),
     )
 
 
@@ -570,12 +561,10 @@ def friction_free_hopf(
     ```
     """
     x0 = jnp.zeros((4,), dtype=jnp.result_type(float))
-    return smooth_hopf(field_plus, x0, friction_free_params(params), where, **kwargs)
-
-
-def _mode_field(x, args):
-    params, side = args
-    return mode_field(x, side, params)
+    where = as_lens(where, params)
+    args = (friction_free_params(params), jnp.asarray(1.0, dtype=x0.dtype))  # f_+
+    point = smooth_hopf(side_field, x0, args, lambda a: where(a[0]), **kwargs)
+    return dataclasses.replace(point, params=point.params[0])
 
 
 @eqx.filter_jit
@@ -583,7 +572,7 @@ def _boundary_lyapunov_coefficient(params, side):
     params = check_params(params)
     x_plus, x_minus = _boundary_equilibria(params)
     x = jnp.where(side > 0, x_plus, x_minus)
-    return first_lyapunov_coefficient(_mode_field, x, (params, side))
+    return first_lyapunov_coefficient(side_field, x, (params, side))
 
 
 def boundary_lyapunov_coefficient(
@@ -660,7 +649,7 @@ def _hopf_sweep(params, values, mask, search, num_search, solver, max_steps):
         hopf = _boundary_hopf_impl(
             p, p.speed, speed_mask, search, num_search, solver, max_steps, False
         )
-        lc = first_lyapunov_coefficient(field_plus, hopf.x_plus, hopf.params)
+        lc = first_lyapunov_coefficient(side_field, hopf.x_plus, (hopf.params, 1.0))
         found = hopf.result == HopfResult.successful
         return (
             hopf.parameter,

@@ -22,10 +22,9 @@ from .._continuation.continuation import (
 )
 from .._continuation.lens import _speed, as_lens, Where
 from .._misc.repr import pretty_repr
-from .._wheelset.model import mode_field
 from .._wheelset.params import WheelsetParams
 from .equilibria import boundary_equilibria
-from .hopf import _jacobians_at
+from .hopf import _jacobians_at, side_field
 
 
 @pretty_repr
@@ -97,12 +96,6 @@ def stationary_set(params: WheelsetParams) -> StationarySet:
     )
 
 
-def _side_problem(x, args):
-    # (params, side) -> f_side(x): the side as data, so both sides share a compilation.
-    params, side = args
-    return mode_field(x, side, params)
-
-
 def boundary_branch(
     params: WheelsetParams,
     where: Where = _speed,
@@ -151,5 +144,5 @@ def boundary_branch(
     x0 = x_plus if side == 1 else x_minus
     args = (params, jnp.asarray(float(side)))
     return continuation(
-        _side_problem, x0, args, lambda a: where(a[0]), algorithm, **options
+        side_field, x0, args, lambda a: where(a[0]), algorithm, **options
     )
