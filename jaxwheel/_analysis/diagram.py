@@ -290,7 +290,10 @@ class BifurcationDiagram(eqx.Module):
             return []
         c = jax.tree_util.tree_map(np.asarray, self.classification)
         return [
-            [_in_words(c, d, v) for v in range(self.values.shape[0])]
+            [
+                kind_in_words(c.kind[d, v, 0], c.period[d, v, 0], c.symmetry[d, v, 0])
+                for v in range(self.values.shape[0])
+            ]
             for d in range(len(self.directions))
         ]
 
@@ -451,10 +454,6 @@ def _variable_attrs(parameter: str) -> dict[str, dict]:
             "units": "1",
         },
     }
-
-
-def _in_words(c: Classification, d: int, v: int) -> str:
-    return kind_in_words(c.kind[d, v, 0], c.period[d, v, 0], c.symmetry[d, v, 0])
 
 
 def _grid_rounding(values: np.ndarray) -> int:

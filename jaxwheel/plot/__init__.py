@@ -382,13 +382,13 @@ KIND_COLORS = {
 
 
 def _strip_category(kind: int, period: int) -> str:
-    """The strip's category of a run: its words, period-k lumped for k > 1."""
+    """The strip's category of a run: its words (`KIND_WORDS`, the table every text
+    of a kind reads), period-k lumped for k > 1."""
     from .._analysis.classify import AttractorKind, KIND_WORDS
 
-    kind = AttractorKind(int(kind))
-    if kind == AttractorKind.PERIODIC:
-        return "period-1" if int(period) == 1 else "period-k"
-    return KIND_WORDS[kind]
+    return KIND_WORDS[AttractorKind(int(kind))].format(
+        period=1 if int(period) == 1 else "k"
+    )
 
 
 def _kind_strip(ax: Axes, diag) -> None:
