@@ -165,6 +165,51 @@ def test_classify_diagram_mirror_pairs_and_exponents(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.largest_exponent, full.largest_exponent)
 
 
+def test_mirror_partner_stored_round_trips_and_is_the_mirror_run(
+    small_diagram, tmp_path
+):
+    import xarray as xr
+
+    # x0 and its mirror -x0 (mirror=True): each run is the other's partner
+    partner = np.asarray(small_diagram.mirror_partner)
+    np.testing.assert_array_equal(partner, [1, 0])
+    # independently of how the index is derived: the partner run is the run's
+    # mirror orbit (the model is mirror-symmetric, f_-(x) = -f_+(-x)), so it starts
+    # at the mirror image (y, ydot, psi, psidot) -> -(y, ydot, psi, psidot) of the
+    # run's start (exactly: -x0 is formed by negation); that the sweep restarts it
+    # from its partner's mirror image is test_sweeps_reproduce_reference_states
+    x0 = np.asarray(small_diagram.x0)
+    assert np.all(np.any(x0 != 0, axis=1))
+    np.testing.assert_array_equal(x0[partner], -x0)
+    # stored in the file and read back; a file without it (written before it was
+    # stored) gets the same pairing from x0
+    path = tmp_path / "d.nc"
+    small_diagram.save(path)
+    with xr.open_dataset(path) as ds:
+        np.testing.assert_array_equal(ds["mirror_partner"].values, [1, 0])
+        ds.load().drop_vars("mirror_partner").to_netcdf(tmp_path / "old.nc")
+    back = jw.BifurcationDiagram.load(path)
+    np.testing.assert_array_equal(back.mirror_partner, partner)
+    old = jw.BifurcationDiagram.load(tmp_path / "old.nc")
+    np.testing.assert_array_equal(old.mirror_partner, partner)
+    # a hand-made diagram: -1 where no initial state is the mirror image (the
+    # origin is its own, which says nothing), and the classification pairs by it:
+    # the two mirror images of an asymmetric period-1 set are an asymmetric pair
+    x0 = [[0.01, 0, 0, 0], [0.0, 0, 0.001, 0], [-0.01, 0, 0, 0], [0.0, 0, 0, 0]]
+    one = np.tile([[0.02, 0.0, 0.001, -0.4]], (4, 1))
+    points = np.stack([one, one + 0.001, -one, one])
+    d = _synthetic(points, x0, np.zeros((4, 4)), 50.0)
+    np.testing.assert_array_equal(d.mirror_partner, [2, -1, 0, -1])
+    d.save(tmp_path / "h.nc")
+    back = jw.BifurcationDiagram.load(tmp_path / "h.nc")
+    np.testing.assert_array_equal(back.mirror_partner, [2, -1, 0, -1])
+    c = jw.classify_diagram(d, progress=False).classification
+    np.testing.assert_array_equal(
+        np.asarray(c.symmetry)[0, 0],
+        [jw.Symmetry.ASYMMETRIC, 0, jw.Symmetry.ASYMMETRIC, 0],
+    )
+
+
 def test_independent_equals_poincare():
     d = jw.diagram(P, [47.0, 55.0], directions=("independent",), **SMALL)
     for i, v in enumerate((47.0, 55.0)):

@@ -84,6 +84,12 @@ class BifurcationDiagram(eqx.Module):
     - `classification`: a [`jaxwheel.Classification`][] with batch shape
         `(ndir, nval, nic)`, or `None` if the diagram was not classified (see
         [`jaxwheel.classify_diagram`][]).
+    - `mirror_partner`: `(nic,)` for each initial state the index of the one that is
+        its mirror image $-x_0$ (the run whose orbit is this run's mirror orbit), -1
+        where there is none (a state at the origin is its own mirror, which says
+        nothing). Derived from `x0` when not given; the sweep's mirror runs restart
+        from their partner's mirror image and the classification compares each run
+        with its partner's points, both by this index.
 
     **Example:**
 
@@ -112,13 +118,21 @@ class BifurcationDiagram(eqx.Module):
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
     classification: Classification | None = None
+    mirror_partner: Int[Array, " nic"] | None = None
+
+    def __post_init__(self):
+        # the one place the pairing is derived; the sweep, the classification and
+        # the file all read the field
+        if self.mirror_partner is None:
+            self.mirror_partner = jnp.asarray(_mirror_index(np.asarray(self.x0)))
 
     def to_xarray(self):
         """The diagram as an `xarray.Dataset` (dims direction, the swept parameter,
         ic, sample, component), with the parameters and tolerances as attributes.
 
         **Returns:** an `xarray.Dataset` with the data variables `points`,
-        `num_points`, `final_states`, `result`, `final_times`, `x0` and, when
+        `num_points`, `final_states`, `result`, `final_times`, `x0`,
+        `mirror_partner` and, when
         classified, the [`jaxwheel.Classification`][] fields `kind`, `period`,
         `num_clusters`, `symmetry`, `largest_exponent`, `exponent_stderr`,
         `curve_violations`, `mirror_distance` (codes also listed in the attributes
@@ -154,6 +168,7 @@ class BifurcationDiagram(eqx.Module):
             "result": (dims, np.asarray(self.result)),
             "final_times": (dims, np.asarray(self.final_times)),
             "x0": (("ic", "component"), np.asarray(self.x0)),
+            "mirror_partner": (("ic",), np.asarray(self.mirror_partner, np.int32)),
         }
         if self.classification is not None:
             for name in _CLASSIFICATION_FIELDS:
@@ -274,6 +289,10 @@ class BifurcationDiagram(eqx.Module):
             rtol=float(ds.attrs["rtol"]),
             atol=float(ds.attrs["atol"]),
             classification=_read_classification(ds),
+            # files written before the field was stored: derived from x0
+            mirror_partner=jnp.asarray(ds["mirror_partner"].values)
+            if "mirror_partner" in ds.variables
+            else None,
         )
 
     def kinds(self) -> list[list[str]]:
@@ -405,6 +424,11 @@ def _variable_attrs(parameter: str) -> dict[str, dict]:
             "units": "s",
         },
         "x0": {"long_name": "initial states (with their mirrors)", **state},
+        "mirror_partner": {
+            "long_name": "index along ic of the initial state that is this one's "
+            "mirror image -x0 (-1: none)",
+            "units": "1",
+        },
         "kind": {
             "long_name": "attractor kind (jaxwheel.AttractorKind)",
             **_flags({k.name.lower(): k.value for k in AttractorKind}),
@@ -682,6 +706,7 @@ def diagram(
         raise ValueError("x0 must be finite.")
     if mirror:
         x0 = np.concatenate([x0, -x0])
+    partner_ic = _mirror_index(x0)
     if int(samples) != samples or samples < 1:
         raise ValueError(f"samples must be a positive integer, got {samples}.")
     if not np.isfinite(transient) or transient < 0:
@@ -743,8 +768,8 @@ def diagram(
         padded = _pad_lanes(nlanes)
         take = np.minimum(np.arange(padded), nlanes - 1)
         own = np.arange(nic)
-        if mirror:  # the second half of x0 mirrors the first
-            own[nic // 2 :] -= nic // 2
+        if mirror:  # each mirror run (after its partner in x0) follows the partner
+            own = np.where((partner_ic >= 0) & (partner_ic < own), partner_ic, own)
         partner = np.concatenate([own + k * nic for k in range(len(sweeps))])
         partner = jnp.asarray(partner[take])  # lane indices are < nlanes <= padded
         x = np.tile(x0, (len(sweeps), 1))
@@ -822,6 +847,7 @@ def diagram(
         transient=float(transient),
         rtol=float(rtol),
         atol=float(atol),
+        mirror_partner=jnp.asarray(partner_ic),
     )
     if not classify:
         return diag
@@ -839,7 +865,8 @@ def diagram(
 
 def _mirror_index(x0: np.ndarray) -> np.ndarray:
     """For each initial state the index of its mirror $-x_0$ among them (-1: none;
-    a state at the origin is its own mirror, which says nothing)."""
+    a state at the origin is its own mirror, which says nothing): the
+    `BifurcationDiagram.mirror_partner` of a diagram from `x0`."""
     out = np.full(x0.shape[0], -1)
     for i, xi in enumerate(x0):
         if not np.any(xi):
@@ -922,7 +949,7 @@ def classify_diagram(
     """
     points = np.asarray(diag.points)
     failed = ~np.asarray(successful_or_stationary(diag))
-    index = _mirror_index(np.asarray(diag.x0))
+    index = np.asarray(diag.mirror_partner)
     mirror = points[:, :, np.maximum(index, 0)]
     # a failed mirror run says nothing about the symmetry: as if there were none
     has_mirror = (index >= 0)[None, None, :] & ~failed[:, :, np.maximum(index, 0)]
