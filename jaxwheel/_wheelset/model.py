@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from .._misc.custom_types import ArrayLike, IntScalar, Scalar, State
 from .coefficients import _coefficients
-from .contact import creep_forces, creep_forces_parts
+from .contact import creep_forces_parts
 from .friction import friction_magnitude
 from .params import WheelsetParams
 
@@ -116,6 +116,8 @@ def mode_field_parts(x: tuple, mode, params, forces=None) -> tuple:
         forces = creep_forces_parts(y, ydot, psi, psidot, c)
     fx, fy = forces
     sliding = jnp.abs(mode)
+    # -R, spelt out rather than -lateral_force_parts(...): XLA contracts the
+    # negated sum differently, which moves integrated states by ~1e-6 (measured)
     lateral = -2 * fy - c.two_ks * y
     # divide, not multiply by a stored 1/m: in the integrator loop XLA fuses the
     # latter so that the creep law is recomputed per consumer (measured 3x slower)
@@ -243,16 +245,22 @@ def lateral_force(x: State, params: WheelsetParams) -> Scalar:
     bool(abs(r) < p.static_friction)  # False: this point of Sigma crosses
     ```
     """
-    _, fy = creep_forces(x, params)
-    return 2 * fy + 2 * params.spring_stiffness * x[..., 0]
+    x = jnp.asarray(x)
+    return lateral_force_parts(tuple(x[..., i] for i in range(4)), params)
 
 
-def lateral_force_parts(x: tuple, params):
-    """[`jaxwheel.lateral_force`][] on the tuple of the state's components."""
+def lateral_force_parts(x: tuple, params, forces=None):
+    r"""[`jaxwheel.lateral_force`][] on the tuple of the state's components: the one
+    place $R = 2F_y + 2K_s y$ is written ([`jaxwheel.lateral_force`][], the
+    switching force of `WheelsetSystem` and its rules on $\Sigma$ call it; the
+    fields spell out $-R$ for the compiled loop's sake, see `mode_field_parts`).
+
+    `params` is a `WheelsetParams` or its `Coefficients`; `forces` optionally gives
+    the creep forces `(F_x, F_y)` at `x` already computed."""
     c = _coefficients(params)
-    y, ydot, psi, psidot = x
-    _, fy = creep_forces_parts(y, ydot, psi, psidot, c)
-    return 2 * fy + c.two_ks * y
+    if forces is None:
+        forces = creep_forces_parts(*x, c)
+    return 2 * forces[1] + c.two_ks * x[0]
 
 
 def classify_on_sigma(
@@ -298,31 +306,3 @@ def classify_on_sigma(
     )
     leaving = jnp.where(r < 0, SigmaKind.LEAVING_UP, SigmaKind.LEAVING_DOWN)
     return jnp.where(boundary, leaving, kind).astype(jnp.int32)
-
-
-def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
-    r"""The mode in which motion continues from a point of $\Sigma$.
-
-    $$s(x) = \begin{cases} \operatorname{sign}(-R(x)) & |R(x)| \ge F_s \\
-      0\ \text{(stick)} & |R(x)| < F_s \end{cases}$$
-
-    The component $x_2$ is ignored (the point is taken on $\Sigma$).
-
-    **Arguments:**
-
-    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
-    - `params`: a [`jaxwheel.WheelsetParams`][].
-
-    **Returns:** an int32 array of shape `x.shape[:-1]` with values in
-    `{-1, 0, 1}` (a [`jaxwheel.Mode`][] value).
-
-    **Example:**
-
-    ```python
-    jw.sigma_mode(jnp.array([0.001, 0.0, 0.0, 0.0]), jw.WheelsetParams())  # -1
-    ```
-    """
-    r = lateral_force(jnp.asarray(x).at[..., 1].set(0.0), params)
-    return jnp.where(
-        jnp.abs(r) < params.static_friction, 0, jnp.where(r < 0, 1, -1)
-    ).astype(jnp.int32)
