@@ -49,6 +49,7 @@ MODULE_AREAS = {
     "jaxwheel._wheelset.friction": "Parameters & model",
     "jaxwheel._wheelset.coefficients": "Parameters & model",
     "jaxwheel._engine.system": "Parameters & model",
+    "jaxwheel._wheelset.system": "Parameters & model",
     "jaxwheel._stationary.equilibria": "Stationary states & Hopf",
     "jaxwheel._stationary.states": "Stationary states & Hopf",
     "jaxwheel._stationary.hopf": "Stationary states & Hopf",

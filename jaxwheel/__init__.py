@@ -72,8 +72,8 @@ from ._engine.solution import (  # noqa: E402
 from ._engine.sweep import sweep as sweep  # noqa: E402
 from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
-    sigma_mode as sigma_mode,
-    WheelsetSystem as WheelsetSystem,
+    Mode as Mode,
+    SigmaKind as SigmaKind,
 )
 from ._periodic.critical import (  # noqa: E402
     critical_speed as critical_speed,
@@ -160,9 +160,7 @@ from ._wheelset.model import (  # noqa: E402
     f_minus as f_minus,
     f_plus as f_plus,
     lateral_force as lateral_force,
-    Mode as Mode,
     mode_field as mode_field,
-    SigmaKind as SigmaKind,
     stick_field as stick_field,
     switching_function as switching_function,
 )
@@ -172,6 +170,10 @@ from ._wheelset.params import (  # noqa: E402
     field_names as field_names,
     stack_params as stack_params,
     WheelsetParams as WheelsetParams,
+)
+from ._wheelset.system import (  # noqa: E402
+    sigma_mode as sigma_mode,
+    WheelsetSystem as WheelsetSystem,
 )
 
 

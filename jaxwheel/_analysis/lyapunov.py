@@ -47,12 +47,13 @@ from .._engine.simulate import (
     simulate,
 )
 from .._engine.solution import RESULTS
-from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .._engine.system import AbstractFilippovSystem, start_mode
 from .._misc.custom_types import Array, ArrayLike, Bool, Float
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float
 from .._misc.user_warning import warn_user
 from .._wheelset.params import WheelsetParams
+from .._wheelset.system import WheelsetSystem
 
 
 Flow = Callable[[Array, float], Array]

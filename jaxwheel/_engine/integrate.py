@@ -43,10 +43,8 @@ import numpy as np
 
 from .._misc.elementary import inverse_root
 from .._misc.repr import pretty_repr
-from .._wheelset.coefficients import Coefficients
-from .._wheelset.params import WheelsetParams
 from .solution import RESULTS
-from .system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .system import AbstractFilippovSystem, as_system, Parameters, start_mode
 
 
 @pretty_repr
@@ -164,7 +162,8 @@ class _Options(eqx.Module):
     num_saves: int = eqx.field(static=True)
     record_events: bool = eqx.field(static=True)
     num_sections: int = eqx.field(static=True)
-    section: str = eqx.field(static=True)  # "none", "paper" or "general"
+    # "none", "system" (the section the system declares) or "general"
+    section: str = eqx.field(static=True)
     saves_per_step: int = eqx.field(static=True, default=4)
 
 
@@ -260,7 +259,7 @@ def _locate(fun, ta, tb, ga, gb, iterations):
     return t0 - jnp.where(dg == 0, 0.0, g / jnp.where(dg == 0, 1.0, dg))
 
 
-def initial_mode(x0, params: WheelsetParams):
+def initial_mode(x0, params: Parameters):
     r"""Mode of the wheelset at the start: $\operatorname{sign}(\dot y)$ off
     $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$.
 
@@ -290,8 +289,9 @@ def initial_mode(x0, params: WheelsetParams):
     ```
     """
     x0 = jnp.asarray(x0)
-    system = WheelsetSystem(Coefficients.of(params))
-    return start_mode(system, tuple(x0[..., i] for i in range(4)))
+    return start_mode(
+        as_system(params, check=False), tuple(x0[..., i] for i in range(4))
+    )
 
 
 def _rms(xs):
@@ -605,6 +605,7 @@ def _record_event(lane: _Lane, switch: _Switch, opts):
 
 def _record_section(
     lane: _Lane,
+    system: AbstractFilippovSystem,
     step: _Step,
     switch: _Switch,
     record,
@@ -624,15 +625,8 @@ def _record_section(
     if opts.section == "none":
         return sec
     sec_n, sec_x, sec_t, sec_r, sec_last = sec
-    if opts.section == "paper":
-        # an arrival from y' > 0 with y >= 0 that crosses or sticks (a returning
-        # event does not reach the section: see SigmaKind)
-        hit = (
-            record
-            & (lane.mode == 1)
-            & (switch.mode_after != 1)
-            & (switch.x_event[0] >= 0)
-        )
+    if opts.section == "system":
+        hit = record & system.on_section(switch.x_event, lane.mode, switch.mode_after)
         t_hit, x_hit = switch.t_new, _stack(switch.x_event)
     else:
         dtype = lane.t.dtype
@@ -694,7 +688,7 @@ def _lane_step(
     save_index, save_ys = _record_saves(lane, step, switch, save_ts, opts)
     overflow, record, events, num_events = _record_event(lane, switch, opts)
     sec_n, sec_x, sec_t, sec_r, sec_last = _record_section(
-        lane, step, switch, record, section, transient, alg, opts
+        lane, system, step, switch, record, section, transient, alg, opts
     )
 
     # --- status: the end reached, the target count reached, or a failure ---

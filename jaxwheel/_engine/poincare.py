@@ -9,7 +9,6 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 import jax.numpy as jnp
 
 from .._misc.custom_types import Array, ArrayLike, Float, Scalar
-from .._wheelset.params import WheelsetParams
 from .integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
 from .simulate import (
     _check_positive_int,
@@ -22,6 +21,7 @@ from .simulate import (
     maybe_throw,
 )
 from .solution import RESULTS, Section
+from .system import Parameters
 
 
 _MAX_TIME = RESULTS.max_time_reached._value
@@ -109,7 +109,7 @@ def _run_section(
         num_saves=0,
         record_events=False,
         num_sections=int(n_points),
-        section="paper" if section is None else "general",
+        section="system" if section is None else "general",
     )
     full = lambda v: jnp.full((n,), v, dtype=flat_x0.dtype)  # noqa: E731
     lanes = run_lanes(
@@ -131,7 +131,7 @@ def _run_section(
 
 
 def poincare(
-    params: WheelsetParams,
+    params: Parameters,
     x0: Float[ArrayLike, "*batch 4"],
     *,
     transient: float = 0.0,
@@ -214,7 +214,7 @@ def poincare(
 
 def return_map(
     z: Float[ArrayLike, "*batch 3"],
-    params: WheelsetParams,
+    params: Parameters,
     *,
     k: int = 1,
     t_max: float = 100.0,

@@ -6,11 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._misc.custom_types import ArrayLike, Float
-from .._wheelset.coefficients import Coefficients
-from .._wheelset.params import check_params, WheelsetParams
 from .integrate import _Options, EventDrivenSolver, run_lanes
 from .solution import RESULTS, Stats, Trajectory
-from .system import AbstractFilippovSystem, WheelsetSystem
+from .system import AbstractFilippovSystem, as_system, Parameters
 
 
 # Outside these the error estimate means nothing: below, rounding dominates the
@@ -147,7 +145,7 @@ def maybe_throw(result: RESULTS, token, throw: bool):
     )
 
 
-def broadcast_lanes(params: WheelsetParams, x0):
+def broadcast_lanes(params: Parameters, x0):
     """Broadcast batched parameters and states to a common batch shape and flatten
     both to lanes (the one place the parameters meet the states' batch).
 
@@ -155,7 +153,8 @@ def broadcast_lanes(params: WheelsetParams, x0):
     number of lanes $n$, the parameters with every leaf of shape `(n,)` and the
     states, shape `(n, d)` (`d = x0.shape[-1]`)."""
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
-    batch = jnp.broadcast_shapes(params.batch_shape, x0.shape[:-1])
+    leaves = jax.tree_util.tree_leaves(params)
+    batch = jnp.broadcast_shapes(*(jnp.shape(leaf) for leaf in leaves), x0.shape[:-1])
     n = int(np.prod(batch, dtype=int))
     flat_params = jax.tree_util.tree_map(
         lambda leaf: jnp.broadcast_to(leaf, batch).reshape(n), params
@@ -164,9 +163,7 @@ def broadcast_lanes(params: WheelsetParams, x0):
     return batch, n, flat_params, flat_x0
 
 
-def broadcast_inputs(
-    params: WheelsetParams | AbstractFilippovSystem, x0, *, check: bool = True
-):
+def broadcast_inputs(params: Parameters, x0, *, check: bool = True):
     """Broadcast parameters and states to a common batch shape, flattened to lanes.
 
     **Returns:** `(batch, n, system, flat_x0, system_per_lane)`: a wheelset's
@@ -177,15 +174,13 @@ def broadcast_inputs(
         batch = x0.shape[:-1]
         n = int(np.prod(batch, dtype=int))
         return batch, n, params, x0.reshape(n, 4), False
-    if check:
-        params = check_params(params)
     batch, n, flat_params, flat_x0 = broadcast_lanes(params, x0)
-    system = WheelsetSystem(Coefficients.of(flat_params))
+    system = as_system(flat_params, check=check)
     return batch, n, system, flat_x0.reshape(n, 4), True
 
 
 def simulate(
-    params: WheelsetParams,
+    params: Parameters,
     x0: Float[ArrayLike, "*batch 4"],
     t1: float,
     *,

@@ -4,7 +4,7 @@ import equinox as eqx
 
 from .._misc.custom_types import Array, Float, Int
 from .._misc.repr import pretty_repr
-from .._wheelset.model import Mode, SigmaKind
+from .system import Mode, SigmaKind
 
 
 class RESULTS(eqx.Enumeration):

@@ -7,13 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._wheelset.params import WheelsetParams
 from .simulate import broadcast_lanes
+from .system import Parameters
 
 
 def sweep(
-    fn: Callable[[WheelsetParams, Any], Any],
-    params: WheelsetParams,
+    fn: Callable[[Parameters, Any], Any],
+    params: Parameters,
     x0,
     *,
     chunk_size: int = 256,

@@ -17,18 +17,65 @@ $F_s - |R|$ starts positive and its zero is found.
 """
 
 import abc
+import enum
+import functools
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._misc.custom_types import IntScalar, State
 from .._misc.repr import pretty_repr
-from .._wheelset.coefficients import Coefficients
-from .._wheelset.contact import creep_forces_parts
-from .._wheelset.model import lateral_force_parts, mode_field_parts, SigmaKind
-from .._wheelset.params import WheelsetParams
+
+
+class Mode(enum.IntEnum):
+    """Mode of the Filippov system: which field drives the motion.
+
+    The integer value is the sign of $\\dot y$ on that side; `STICK` (0) is the sliding
+    motion on $\\Sigma$ (the damper sticks, $y$ frozen, $\\dot y = 0$). It is the
+    `mode` argument of [`jaxwheel.mode_field`][] and the value of
+    `Trajectory.mode_final` and `Trajectory.event_modes`.
+
+    **Example:**
+
+    ```python
+    traj = jw.simulate(jw.WheelsetParams(speed=30.0), [0.01, 0, 0, 0], 5.0)
+    jw.Mode(int(traj.mode_final))  # the mode at t1 (Mode.MINUS here)
+    ```
+    """
+
+    MINUS = -1
+    STICK = 0
+    PLUS = 1
+
+
+class SigmaKind(enum.IntEnum):
+    """What the motion does at a point of $\\Sigma$: the value of
+    [`jaxwheel.classify_on_sigma`][] and of `Trajectory.event_kinds`.
+
+    With $R = 2F_y + 2K_s y$: `CROSSING_UP` ($R < -F_s$), `CROSSING_DOWN`
+    ($R > F_s$), `STICK` ($|R| < F_s$), `LEAVING_UP` / `LEAVING_DOWN` ($|R| = F_s$,
+    a stuck motion leaving into $\\dot y > 0$ / $\\dot y < 0$), and, for an event
+    only, `RETURNING`: an arrival on $\\Sigma$ from side $s$ where both fields point
+    back into side $s$ ($sR \\le -F_s$), so the motion stays on that side. A smooth
+    arrival has $s\\ddot y \\le 0$, i.e. $sR \\ge -F_s$: a returning event is a
+    tangency of the orbit with $\\Sigma$ or, far more often, integration error in a
+    tiny slip (a numerical dip of $s\\dot y$ to 0).
+
+    **Example:**
+
+    ```python
+    kind = jw.classify_on_sigma(jnp.array([0.0, 0.0, 1e-5, 0.0]), jw.WheelsetParams())
+    jw.SigmaKind(int(kind))  # SigmaKind.STICK
+    ```
+    """
+
+    STICK = 0
+    CROSSING_UP = 1
+    CROSSING_DOWN = 2
+    LEAVING_UP = 3
+    LEAVING_DOWN = 4
+    RETURNING = 5
 
 
 @pretty_repr
@@ -111,6 +158,27 @@ class AbstractFilippovSystem(eqx.Module):
         **Returns:** $\rho \ge 0$, a scalar (0 or non-finite: no bound).
         """
         return _field_spectral_radius(self, x)
+
+    def on_section(self, x: tuple, mode, new_mode):
+        r"""Whether an event is a point of the system's own Poincare section, the
+        one [`jaxwheel.poincare`][], [`jaxwheel.return_map`][] and shooting use when
+        no other section is given.
+
+        The default is the half $\{x_2 = 0,\ x_1 \ge 0\}$ of $\Sigma$ reached from
+        $x_2 > 0$, by an arrival that crosses or sticks (a returning event, an
+        integration artefact, does not reach it: see [`jaxwheel.SigmaKind`][]); for
+        the wheelset it is the paper's section $\{\dot y = 0,\ y \ge 0\}$.
+        Override it for another section on $\Sigma$.
+
+        **Arguments:**
+
+        - `x`: the event state, a tuple of the components ($x_2 = 0$).
+        - `mode`: the mode the event was reached in (int array).
+        - `new_mode`: the mode entered there (int array).
+
+        **Returns:** a bool array of the components' shape.
+        """
+        return (mode == 1) & (new_mode != 1) & (x[0] >= 0)
 
     def after_event(self, x: tuple, mode):
         r"""Apply the rules at an event state `x` reached in `mode`.
@@ -199,83 +267,34 @@ def start_mode(system: AbstractFilippovSystem, x: tuple):
     return jnp.where(x[1] == 0, on_sigma, jnp.sign(x[1])).astype(jnp.int32)
 
 
-class WheelsetSystem(AbstractFilippovSystem):
-    r"""The wheelset of docs/model.md as a Filippov system (built from `Coefficients`).
-
-    The state is $x = (y, \dot y, \psi, \dot\psi)$, the fields are those of
-    [`jaxwheel.mode_field`][], $R = 2F_y + 2K_s y$ and $F_s$ the static friction.
-    This is what [`jaxwheel.simulate`][] and the other solvers build (one lane per
-    parameter set) when given a [`jaxwheel.WheelsetParams`][].
-
-    **Fields:**
-
-    - `coefficients`: the parameters as the equations of motion use them, a
-        `Coefficients` made by `Coefficients.of(params)` (in
-        `jaxwheel._wheelset.coefficients`, not exported).
-
-    **Example:**
-
-    ```python
-    from jaxwheel._wheelset.coefficients import Coefficients
-    p = jw.WheelsetParams(speed=50.0)
-    system = jw.WheelsetSystem(Coefficients.of(p))
-    x = tuple(jnp.array(c) for c in (0.01, 0.0, 0.0, 0.0))
-    system.switching_force(x), system.stick_bound  # R = 2 K_s y = 2e4 N, F_s = 1200 N
-    traj = jw.simulate(system, [0.01, 0, 0, 0], 2.0)  # the same run as with p
-    ```
-    """
-
-    coefficients: Coefficients
-
-    @property
-    def stick_bound(self):
-        """$F_s$, the static friction force [N] (`coefficients.static_friction`)."""
-        return self.coefficients.static_friction
-
-    def field(self, x, mode):
-        return mode_field_parts(x, mode, self.coefficients)
-
-    def switching_force(self, x):
-        return lateral_force_parts(x, self.coefficients)
-
-    def fast_rate(self, x):
-        # at zero creepage the creep law is steepest (its slope F_R/xi_R = C falls
-        # as it saturates), so the linearisation at the origin bounds the rates of
-        # every state (the friction law adds (F_s - F_k) alpha / m ~ 10 /s)
-        return _field_spectral_radius(self, tuple(jnp.zeros_like(c) for c in x))
-
-    def after_event(self, x, mode):
-        # one creep-force evaluation serves both R and the new field
-        c = self.coefficients
-        forces = creep_forces_parts(*x, c)
-        r = lateral_force_parts(x, c, forces)
-        new, kind = filippov_rule(mode, r, c.static_friction)
-        return new, kind, mode_field_parts(x, new.astype(x[0].dtype), c, forces)
+# What the engine's entries take: parameters registered with `as_system` (a
+# `WheelsetParams`), whose leaves may carry a batch, or a system shared by all lanes.
+Parameters = Any
 
 
-def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
-    r"""The mode in which motion continues from a point of $\Sigma$.
+@functools.singledispatch
+def as_system(params, *, check: bool = True) -> AbstractFilippovSystem:
+    r"""The Filippov system that `params` stand for: the engine's one entry from a
+    model's parameters (it knows no model itself).
 
-    $$s(x) = \begin{cases} \operatorname{sign}(-R(x)) & |R(x)| \ge F_s \\
-      0\ \text{(stick)} & |R(x)| < F_s \end{cases}$$
-
-    The component $x_2$ is ignored (the point is taken on $\Sigma$): this is
-    [`jaxwheel.initial_mode`][] at $x_2 = 0$.
+    A parameter type registers its system with `as_system.register` (the wheelset's
+    [`jaxwheel.WheelsetParams`][] does in `jaxwheel._wheelset.system`); a system is
+    its own. The integrator runs one lane per parameter set when the registered
+    parameters' leaves have a lane axis.
 
     **Arguments:**
 
-    - `x`: the state `[y, ydot, psi, psidot]`, shape `(..., 4)`.
-    - `params`: a [`jaxwheel.WheelsetParams`][].
+    - `params`: registered parameters, or an [`jaxwheel.AbstractFilippovSystem`][].
+    - `check`: attach the parameters' runtime checks (their entries' validation).
 
-    **Returns:** an int32 array of shape `x.shape[:-1]` with values in
-    `{-1, 0, 1}` (a [`jaxwheel.Mode`][] value).
-
-    **Example:**
-
-    ```python
-    jw.sigma_mode(jnp.array([0.001, 0.0, 0.0, 0.0]), jw.WheelsetParams())  # -1
-    ```
+    **Returns:** an [`jaxwheel.AbstractFilippovSystem`][].
     """
-    x = jnp.asarray(x)
-    on = (x[..., 0], jnp.zeros_like(x[..., 1]), x[..., 2], x[..., 3])
-    return start_mode(WheelsetSystem(Coefficients.of(params)), on)
+    raise TypeError(
+        "params must be a WheelsetParams or an AbstractFilippovSystem, got "
+        f"{type(params).__name__}."
+    )
+
+
+@as_system.register
+def _(params: AbstractFilippovSystem, *, check: bool = True):
+    return params

@@ -42,10 +42,9 @@ import numpy as np
 from .._engine.integrate import _Options, EventDrivenSolver, run_lanes
 from .._engine.poincare import section_state
 from .._engine.simulate import broadcast_inputs
-from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .._engine.system import AbstractFilippovSystem, as_system, start_mode
 from .._misc.custom_types import Array, Bool, Float, Int
 from .._misc.repr import pretty_repr
-from .._wheelset.coefficients import Coefficients
 
 
 _Z = np.array([0, 2, 3])  # the section coordinates in the state
@@ -122,7 +121,7 @@ class Shooting(eqx.Module):
             num_saves=0,
             record_events=True,
             num_sections=int(k),
-            section="paper",
+            section="system",
         )
 
     def _run(self, x0, params, dparams, *, t_end, k, transient=0.0, num_target=None):
@@ -143,10 +142,9 @@ class Shooting(eqx.Module):
 
 
 def system_of(params) -> AbstractFilippovSystem:
-    """The Filippov system of `params` (a wheelset's, or `params` itself)."""
-    if isinstance(params, AbstractFilippovSystem):
-        return params
-    return WheelsetSystem(Coefficients.of(params))
+    """The Filippov system of `params` (a wheelset's, or `params` itself), without
+    the runtime checks (the entries checked)."""
+    return as_system(params, check=False)
 
 
 def run_lane(x0, params, t_end, transient, num_target, solver, opts):

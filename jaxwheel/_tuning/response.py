@@ -27,13 +27,14 @@ import numpy as np
 from .._engine.integrate import _Options, EventDrivenSolver, run_lanes
 from .._engine.simulate import _check_positive_int, _check_state, _check_tolerances
 from .._engine.solution import RESULTS
-from .._engine.system import AbstractFilippovSystem, start_mode, WheelsetSystem
+from .._engine.system import AbstractFilippovSystem, start_mode
 from .._misc.autodiff import forward_gradient_rule
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float
 from .._wheelset.coefficients import Coefficients
 from .._wheelset.params import check_params, WheelsetParams
+from .._wheelset.system import WheelsetSystem
 
 
 Quantity = Literal[

@@ -8,65 +8,14 @@ $$m\ddot y = -2F_y - 2K_s y - \operatorname{sign}(\dot y)F_\mu(\dot y),\qquad
   I\ddot\psi = -2aF_x.$$
 """
 
-import enum
-
 import jax.numpy as jnp
 
+from .._engine.system import SigmaKind
 from .._misc.custom_types import ArrayLike, IntScalar, Scalar, State
 from .coefficients import _coefficients
 from .contact import creep_forces_parts
 from .friction import friction_magnitude
 from .params import WheelsetParams
-
-
-class Mode(enum.IntEnum):
-    """Mode of the Filippov system: which field drives the motion.
-
-    The integer value is the sign of $\\dot y$ on that side; `STICK` (0) is the sliding
-    motion on $\\Sigma$ (the damper sticks, $y$ frozen, $\\dot y = 0$). It is the
-    `mode` argument of [`jaxwheel.mode_field`][] and the value of
-    `Trajectory.mode_final` and `Trajectory.event_modes`.
-
-    **Example:**
-
-    ```python
-    traj = jw.simulate(jw.WheelsetParams(speed=30.0), [0.01, 0, 0, 0], 5.0)
-    jw.Mode(int(traj.mode_final))  # the mode at t1 (Mode.MINUS here)
-    ```
-    """
-
-    MINUS = -1
-    STICK = 0
-    PLUS = 1
-
-
-class SigmaKind(enum.IntEnum):
-    """What the motion does at a point of $\\Sigma$: the value of
-    [`jaxwheel.classify_on_sigma`][] and of `Trajectory.event_kinds`.
-
-    With $R = 2F_y + 2K_s y$: `CROSSING_UP` ($R < -F_s$), `CROSSING_DOWN`
-    ($R > F_s$), `STICK` ($|R| < F_s$), `LEAVING_UP` / `LEAVING_DOWN` ($|R| = F_s$,
-    a stuck motion leaving into $\\dot y > 0$ / $\\dot y < 0$), and, for an event
-    only, `RETURNING`: an arrival on $\\Sigma$ from side $s$ where both fields point
-    back into side $s$ ($sR \\le -F_s$), so the motion stays on that side. A smooth
-    arrival has $s\\ddot y \\le 0$, i.e. $sR \\ge -F_s$: a returning event is a
-    tangency of the orbit with $\\Sigma$ or, far more often, integration error in a
-    tiny slip (a numerical dip of $s\\dot y$ to 0).
-
-    **Example:**
-
-    ```python
-    kind = jw.classify_on_sigma(jnp.array([0.0, 0.0, 1e-5, 0.0]), jw.WheelsetParams())
-    jw.SigmaKind(int(kind))  # SigmaKind.STICK
-    ```
-    """
-
-    STICK = 0
-    CROSSING_UP = 1
-    CROSSING_DOWN = 2
-    LEAVING_UP = 3
-    LEAVING_DOWN = 4
-    RETURNING = 5
 
 
 def mode_field(x: State, mode: ArrayLike, params: WheelsetParams) -> State:
