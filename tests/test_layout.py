@@ -176,6 +176,20 @@ def test_folders_are_layered():
     assert not found, "folder cycles: " + "; ".join(" -> ".join(c) for c in found)
 
 
+def test_engine_knows_no_wheelset():
+    # the engine reaches a model only through the system interface (issue 16):
+    # no module of _engine imports one of _wheelset
+    graph = import_graph()
+    engine = {a: b for a, b in graph.items() if a.startswith("jaxwheel._engine")}
+    assert len(engine) >= 6
+    found = {
+        a: sorted(b)
+        for a, b in engine.items()
+        if any(t.startswith("jaxwheel._wheelset") for t in b)
+    }
+    assert not found, found
+
+
 def test_python_m_cli():
     # `python -m jaxwheel.cli` goes through jaxwheel/cli/__main__.py
     out = subprocess.run(
