@@ -33,7 +33,7 @@ CASES = {
     "jacfwd of return_map (Example)": (
         "p = jw.WheelsetParams(speed=50.0);"
         "z = jnp.array([0.0223797, 0.0026445, -0.461615])",
-        "jax.jacfwd(lambda z: jw.return_map(z, p)[0])(z).block_until_ready()",
+        "jax.jacfwd(lambda z: jw.return_map(p, z)[0])(z).block_until_ready()",
     ),
     "boundary_hopf + grad (Hopf)": (
         "p = jw.WheelsetParams()",

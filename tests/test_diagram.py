@@ -51,7 +51,7 @@ def test_sweeps_reproduce_reference_states(small_diagram):
     # against the 2.2 cm of hunting at 50 m/s
     final = np.asarray(d.final_states[:, 0])
     assert np.all(final[..., 1] == 0.0)
-    modes = jw.initial_mode(final, P.replace(speed=40.0))
+    modes = jw.initial_mode(P.replace(speed=40.0), final)
     assert np.all(np.asarray(modes) == 0)
     y40 = np.asarray(d.points[:, 0, ..., 0])
     assert np.all(np.abs(y40[np.isfinite(y40)]) < 2e-3)

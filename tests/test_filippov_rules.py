@@ -25,7 +25,7 @@ def _modes_at(traj, params):
     n = int(traj.num_events)
     times = np.asarray(traj.event_times[:n])
     modes = np.asarray(traj.event_modes[:n])
-    mode0 = int(jw.initial_mode(traj.ys[0], params))
+    mode0 = int(jw.initial_mode(params, traj.ys[0]))
     index = np.searchsorted(times, np.asarray(traj.ts), side="right")
     return np.concatenate([[mode0], modes])[index]
 
@@ -175,7 +175,7 @@ def test_fast_rate_bounds_the_step():
 def test_return_map_refuses_a_state():
     p = jw.WheelsetParams(speed=50.0)
     with pytest.raises(ValueError, match="z must have a last axis of size 3"):
-        jw.return_map(jnp.array([0.02, 0.0, 0.003, -0.46]), p)
+        jw.return_map(p, jnp.array([0.02, 0.0, 0.003, -0.46]))
 
 
 @pytest.mark.parametrize(

@@ -230,7 +230,7 @@ def test_map_jacobian_against_finite_differences(orbit50, orbit55):
                 zs.append(z + sign * h * np.abs(z[j]) * np.eye(3)[j])
                 speeds.append(float(orbit.params.speed))
     z_next, _ = jw.return_map(
-        jnp.asarray(zs), P.replace(speed=jnp.asarray(speeds)), rtol=1e-12, atol=1e-12
+        P.replace(speed=jnp.asarray(speeds)), jnp.asarray(zs), rtol=1e-12, atol=1e-12
     )
     z_next = np.asarray(z_next).reshape(2, 3, 2, 3)
     for i, orbit in enumerate(orbits):

@@ -260,17 +260,17 @@ def test_return_map_jacobian_against_finite_differences():
     p = P.replace(speed=55.0)
     sec = jw.poincare(p, [0.01, 0, 0, 0], transient=100.0, n_points=1, **TIGHT)
     z = jw.section_coordinates(sec.points[0])
-    z1, period = jw.return_map(z, p)
+    z1, period = jw.return_map(p, z)
     np.testing.assert_allclose(z1, z, atol=1e-8)  # it is the period-1 cycle
-    jac = jax.jacfwd(lambda z: jw.return_map(z, p)[0])(z)
+    jac = jax.jacfwd(lambda z: jw.return_map(p, z)[0])(z)
     h = 1e-6 * jnp.array([0.02, 0.003, 0.5])
     steps = jnp.concatenate([jnp.diag(h), -jnp.diag(h)])
-    images, _ = jw.return_map(z + steps, p, rtol=1e-12, atol=1e-12)
+    images, _ = jw.return_map(p, z + steps, rtol=1e-12, atol=1e-12)
     fd = ((images[:3] - images[3:]) / (2 * h[:, None])).T
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-5 * float(jnp.max(jnp.abs(fd))))
     # the derivative of the return time too
-    dT = jax.jacfwd(lambda z: jw.return_map(z, p)[1])(z)
-    _, times = jw.return_map(z + steps, p, rtol=1e-12, atol=1e-12)
+    dT = jax.jacfwd(lambda z: jw.return_map(p, z)[1])(z)
+    _, times = jw.return_map(p, z + steps, rtol=1e-12, atol=1e-12)
     fd_T = (times[:3] - times[3:]) / (2 * h)
     np.testing.assert_allclose(
         dT, fd_T, rtol=0, atol=1e-5 * float(jnp.max(jnp.abs(fd_T)))
@@ -291,7 +291,7 @@ def test_monodromy_has_trivial_multiplier_and_matches_return_map():
     trivial = eig[np.argmin(np.abs(eig - 1))]
     assert abs(trivial - 1) < 1e-6
     z = jw.section_coordinates(x_on)
-    jac = jax.jacfwd(lambda z: jw.return_map(z, p)[0])(z)
+    jac = jax.jacfwd(lambda z: jw.return_map(p, z)[0])(z)
     eig_map = np.sort_complex(np.linalg.eigvals(np.asarray(jac)))
     others = np.sort_complex(np.delete(eig, np.argmin(np.abs(eig - 1))))
     big = np.abs(others) > 1e-6
@@ -381,7 +381,9 @@ def test_no_retrace_for_new_values(monkeypatch):
     assert len(traces) == 1
     for speed, conicity in ((51.0, 0.15), (57.0, 0.2)):
         p = P.replace(speed=speed, conicity=conicity)
-        jax.block_until_ready(jw.poincare(p, x0, transient=0.5, n_points=3))
+        # a section size and event limit used nowhere else: this compiles once
+        out = jw.poincare(p, x0, transient=0.5, n_points=3, max_events=79)
+        jax.block_until_ready(out)
     assert len(traces) == 2
     # tolerances, step limits and times are traced values too (issue 16 item 5)
     p = P.replace(speed=50.0)
@@ -406,6 +408,16 @@ def test_no_retrace_for_new_values(monkeypatch):
     assert error[1] < 1e-2 * error[0]
     assert int(short.result._value) == jw.RESULTS.max_steps_reached._value
     assert int(short.stats.num_steps) == 5
+
+
+def test_state_first_is_a_clear_error():
+    # every engine entry takes (params, state, ...), as simulate does (issue 16)
+    z = jnp.array([0.02, 0.003, -0.46])
+    with pytest.raises(TypeError, match=r"return_map takes \(params, z"):
+        jw.return_map(z, P)
+    with pytest.raises(TypeError, match=r"initial_mode takes \(params, x0"):
+        jw.initial_mode(jnp.zeros(4), P)
+    assert int(jw.initial_mode(P, jnp.array([0.0, 0.1, 0.0, 0.0]))) == 1
 
 
 @pytest.mark.parametrize(

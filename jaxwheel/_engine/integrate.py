@@ -44,7 +44,13 @@ import numpy as np
 from .._misc.elementary import inverse_root
 from .._misc.repr import pretty_repr
 from .solution import RESULTS
-from .system import AbstractFilippovSystem, as_system, Parameters, start_mode
+from .system import (
+    AbstractFilippovSystem,
+    as_system,
+    check_params_first,
+    Parameters,
+    start_mode,
+)
 
 
 @pretty_repr
@@ -259,7 +265,7 @@ def _locate(fun, ta, tb, ga, gb, iterations):
     return t0 - jnp.where(dg == 0, 0.0, g / jnp.where(dg == 0, 1.0, dg))
 
 
-def initial_mode(x0, params: Parameters):
+def initial_mode(params: Parameters, x0):
     r"""Mode of the wheelset at the start: $\operatorname{sign}(\dot y)$ off
     $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$.
 
@@ -272,9 +278,9 @@ def initial_mode(x0, params: Parameters):
 
     **Arguments:**
 
-    - `x0`: state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
     - `params`: a [`jaxwheel.WheelsetParams`][] (leaves broadcast against `x0`'s
-        batch shape).
+        batch shape), or any [`jaxwheel.AbstractFilippovSystem`][].
+    - `x0`: state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
 
     **Returns:** the mode, an int32 array (the batch shape of `x0` broadcast with the
     parameters'): +1 ($\dot y > 0$), -1 ($\dot y < 0$) or 0 (stick).
@@ -283,11 +289,12 @@ def initial_mode(x0, params: Parameters):
 
     ```python
     p = jw.WheelsetParams(speed=50.0)
-    jw.initial_mode([0.0, 0.1, 0.0, 0.0], p)  # 1: off Sigma, ydot > 0
-    jw.initial_mode([0.0, 0.0, 0.0, 0.0], p)  # 0: R = 0 < F_s, stuck
-    jw.initial_mode([0.01, 0.0, 0.0, 0.0], p)  # -1: R = 2 K_s y = 2e4 N > F_s
+    jw.initial_mode(p, [0.0, 0.1, 0.0, 0.0])  # 1: off Sigma, ydot > 0
+    jw.initial_mode(p, [0.0, 0.0, 0.0, 0.0])  # 0: R = 0 < F_s, stuck
+    jw.initial_mode(p, [0.01, 0.0, 0.0, 0.0])  # -1: R = 2 K_s y = 2e4 N > F_s
     ```
     """
+    check_params_first("initial_mode", params, x0, "x0")
     x0 = jnp.asarray(x0)
     return start_mode(
         as_system(params, check=False), tuple(x0[..., i] for i in range(4))

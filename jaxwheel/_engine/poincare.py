@@ -21,7 +21,7 @@ from .simulate import (
     maybe_throw,
 )
 from .solution import RESULTS, Section
-from .system import Parameters
+from .system import check_params_first, Parameters
 
 
 _MAX_TIME = RESULTS.max_time_reached._value
@@ -213,8 +213,8 @@ def poincare(
 
 
 def return_map(
-    z: Float[ArrayLike, "*batch 3"],
     params: Parameters,
+    z: Float[ArrayLike, "*batch 3"],
     *,
     k: int = 1,
     t_max: float = 100.0,
@@ -229,7 +229,7 @@ def return_map(
     From the section point $x = (z_1, 0, z_2, z_3)$ on $\Sigma$ (whose mode follows
     the Filippov rules), integrate until the $k$-th next arrival on
     $\{\dot y = 0, y \ge 0\}$ from $\dot y > 0$. Differentiable in forward mode:
-    `jax.jacfwd(lambda z: return_map(z, p)[0])(z)` is the Jacobian of the map,
+    `jax.jacfwd(lambda z: return_map(p, z)[0])(z)` is the Jacobian of the map,
     switch-time sensitivities included. Its accuracy follows the tolerance: about
     1e-3 relative at rtol = 1e-7, 1e-6 at 1e-10 (the default here).
 
@@ -239,8 +239,9 @@ def return_map(
 
     **Arguments:**
 
+    - `params`: a [`jaxwheel.WheelsetParams`][] (broadcast against `z`'s batch),
+        or any [`jaxwheel.AbstractFilippovSystem`][].
     - `z`: section coordinates $(y, \psi, \dot\psi)$, shape `(*batch, 3)`.
-    - `params`: a [`jaxwheel.WheelsetParams`][] (broadcast against `z`'s batch).
     - `k`: the iterate.
     - `t_max`: give up (a `max_time_reached` failure) at this time of flight [s].
     - `rtol`, `atol`: tolerances (tight by default: the map is differentiated).
@@ -253,10 +254,11 @@ def return_map(
     ```python
     p = jw.WheelsetParams(speed=50.0)
     z = jnp.array([0.02, 0.003, -0.46])
-    z1, T = jw.return_map(z, p)
-    jac = jax.jacfwd(lambda z: jw.return_map(z, p)[0])(z)  # D_z P, 3 x 3
+    z1, T = jw.return_map(p, z)
+    jac = jax.jacfwd(lambda z: jw.return_map(p, z)[0])(z)  # D_z P, 3 x 3
     ```
     """
+    check_params_first("return_map", params, z, "z")
     _check_positive_int("k", k)
     _check_state(z, "z", size=3, throw=throw)
     x0 = section_state(z)

@@ -298,3 +298,18 @@ def as_system(params, *, check: bool = True) -> AbstractFilippovSystem:
 @as_system.register
 def _(params: AbstractFilippovSystem, *, check: bool = True):
     return params
+
+
+def check_params_first(name: str, params, state, state_name: str):
+    """A TypeError naming the order when an entry is given the state before the
+    parameters (every engine entry takes `(params, state, ...)`, as `simulate`)."""
+    if is_parameters(state) and not is_parameters(params):
+        raise TypeError(
+            f"{name} takes (params, {state_name}, ...): the parameters come first, "
+            "as in jw.simulate(params, x0, t1)."
+        )
+
+
+def is_parameters(obj) -> bool:
+    """Whether `obj` is a system or parameters registered with `as_system`."""
+    return as_system.dispatch(type(obj)) is not as_system.dispatch(object)
