@@ -52,9 +52,11 @@ from ._continuation.lens import (  # noqa: E402
     lens_fields as lens_fields,
 )
 from ._engine.integrate import (  # noqa: E402
+    AbstractSection as AbstractSection,
     EventDrivenSolver as EventDrivenSolver,
     GeneralSection as GeneralSection,
     initial_mode as initial_mode,
+    SystemSection as SystemSection,
 )
 from ._engine.poincare import (  # noqa: E402
     poincare as poincare,

@@ -110,7 +110,37 @@ class EventDrivenSolver(eqx.Module):
 
 
 @pretty_repr
-class GeneralSection(eqx.Module):
+class AbstractSection(eqx.Module):
+    r"""A Poincare section the loop records while it integrates (recording does not
+    change the dynamics). Two kinds:
+
+    - [`jaxwheel.SystemSection`][]: the section the system declares
+        (`AbstractFilippovSystem.on_section`), a set of its events: for the wheelset
+        the paper's $\{\dot y = 0,\ y \ge 0\}$ reached from $\dot y > 0$;
+    - [`jaxwheel.GeneralSection`][]: a hyperplane $c\cdot x = d$ crossed in a
+        direction, located on the dense output.
+    """
+
+
+@pretty_repr
+class SystemSection(AbstractSection):
+    r"""The section the system declares: the events for which
+    `AbstractFilippovSystem.on_section` holds (the default section of
+    [`jaxwheel.poincare`][], [`jaxwheel.return_map`][] and shooting). Its points are
+    events the loop locates anyway, exactly on $\Sigma$.
+
+    **Example:**
+
+    ```python
+    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
+                      transient=5.0, n_points=4, section=jw.SystemSection())
+    sec.points[:, 1]  # 0: the points lie on Sigma
+    ```
+    """
+
+
+@pretty_repr
+class GeneralSection(AbstractSection):
     r"""A linear Poincare section $h(x) = c\cdot x - d = 0$ crossed in `direction`
     (+1: $h$ increasing, -1: decreasing, 0: both). Recording it does not change the
     dynamics.
@@ -168,8 +198,6 @@ class _Options(eqx.Module):
     num_saves: int = eqx.field(static=True)
     record_events: bool = eqx.field(static=True)
     num_sections: int = eqx.field(static=True)
-    # "none", "system" (the section the system declares) or "general"
-    section: str = eqx.field(static=True)
     saves_per_step: int = eqx.field(static=True, default=4)
 
 
@@ -616,7 +644,7 @@ def _record_section(
     step: _Step,
     switch: _Switch,
     record,
-    section: GeneralSection | None,
+    section: AbstractSection | None,
     transient,
     alg: EventDrivenSolver,
     opts,
@@ -629,10 +657,10 @@ def _record_section(
         lane.section_returns,
         lane.section_last,
     )
-    if opts.section == "none":
+    if section is None:
         return sec
     sec_n, sec_x, sec_t, sec_r, sec_last = sec
-    if opts.section == "system":
+    if isinstance(section, SystemSection):
         hit = record & system.on_section(switch.x_event, lane.mode, switch.mode_after)
         t_hit, x_hit = switch.t_new, _stack(switch.x_event)
     else:
@@ -681,7 +709,7 @@ def _lane_step(
     transient,
     num_target,
     save_ts,
-    section: GeneralSection | None,
+    section: AbstractSection | None,
     alg: EventDrivenSolver,
     opts: _Options,
 ) -> _Lane:
@@ -823,7 +851,7 @@ def run_lanes(
     transient,
     num_target,
     save_ts,
-    section: GeneralSection | None,
+    section: AbstractSection | None,
     alg: EventDrivenSolver,
     opts: _Options,
     system_per_lane: bool = True,

@@ -9,7 +9,13 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 import jax.numpy as jnp
 
 from .._misc.custom_types import Array, ArrayLike, Float, Scalar
-from .integrate import _Options, EventDrivenSolver, GeneralSection, run_lanes
+from .integrate import (
+    _Options,
+    AbstractSection,
+    EventDrivenSolver,
+    run_lanes,
+    SystemSection,
+)
 from .simulate import (
     _check_positive_int,
     _check_state,
@@ -101,6 +107,13 @@ def _run_section(
     if check:
         x0 = _check_state(x0, throw=throw)
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0, check=check)
+    if section is None:  # the library's own calls: the system's section
+        section = SystemSection()
+    if not isinstance(section, AbstractSection):
+        raise TypeError(
+            "section must be a jw.SystemSection or a jw.GeneralSection, got "
+            f"{type(section).__name__}."
+        )
     opts = _Options(
         rtol=rtol,
         atol=atol,
@@ -109,7 +122,6 @@ def _run_section(
         num_saves=0,
         record_events=False,
         num_sections=int(n_points),
-        section="system" if section is None else "general",
     )
     full = lambda v: jnp.full((n,), v, dtype=flat_x0.dtype)  # noqa: E731
     lanes = run_lanes(
@@ -140,7 +152,7 @@ def poincare(
     rtol: float = 1e-7,
     atol: float = 1e-7,
     solver: EventDrivenSolver = EventDrivenSolver(),
-    section: GeneralSection | None = None,
+    section: AbstractSection = SystemSection(),
     max_steps: int = 10_000_000,
     max_events: int = 10_000_000,
     throw: bool = True,
@@ -160,8 +172,9 @@ def poincare(
     - `n_points`: number of section points to collect.
     - `t_max`: give up at this time (default `transient + 50 + 2 * n_points` seconds,
         generous for hunting periods of ~0.2 s).
-    - `section`: `None` for the paper's section $\{\dot y = 0, y \ge 0\}$ reached from
-        $\dot y > 0$; or a [`jaxwheel.GeneralSection`][] $c\cdot x = d$.
+    - `section`: the system's own section ([`jaxwheel.SystemSection`][], the
+        default: for the wheelset the paper's $\{\dot y = 0, y \ge 0\}$ reached from
+        $\dot y > 0$), or a [`jaxwheel.GeneralSection`][] $c\cdot x = d$.
     - `rtol`, `atol`, `solver`, `max_steps`, `max_events`, `throw`: as in `simulate`.
 
     **Returns:** a [`jaxwheel.Section`][].

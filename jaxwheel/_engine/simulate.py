@@ -253,7 +253,6 @@ def simulate(
         num_saves=int(save_ts.shape[0]),
         record_events=True,
         num_sections=0,
-        section="none",
     )
     full = lambda v: jnp.full((n,), v, dtype=flat_x0.dtype)  # noqa: E731
     lanes = run_lanes(

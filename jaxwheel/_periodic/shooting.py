@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from .._engine.integrate import _Options, EventDrivenSolver, run_lanes
+from .._engine.integrate import _Options, EventDrivenSolver, run_lanes, SystemSection
 from .._engine.poincare import section_state
 from .._engine.simulate import broadcast_inputs
 from .._engine.system import AbstractFilippovSystem, as_system, start_mode
@@ -121,7 +121,6 @@ class Shooting(eqx.Module):
             num_saves=0,
             record_events=True,
             num_sections=int(k),
-            section="system",
         )
 
     def _run(self, x0, params, dparams, *, t_end, k, transient=0.0, num_target=None):
@@ -165,7 +164,7 @@ def run_lane(x0, params, t_end, transient, num_target, solver, opts):
         one(transient),
         one(num_target, jnp.int32),
         jnp.zeros((0,), x0.dtype),
-        None,
+        SystemSection(),
         solver,
         opts,
         per_lane,

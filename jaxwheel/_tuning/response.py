@@ -256,7 +256,6 @@ def rms_response(
         num_saves=2,
         record_events=True,
         num_sections=0,
-        section="none",
     )
     window = _ResponseOptions(
         quantity, traced_float(start), traced_float(end), opts, solver
