@@ -61,6 +61,8 @@ MODULE_AREAS = {
     "jaxwheel._engine.solution": "Simulation & Poincare maps",
     "jaxwheel._engine.sweep": "Simulation & Poincare maps",
     "jaxwheel._periodic.orbit": "Periodic orbits & cycle bifurcations",
+    "jaxwheel._periodic.cycle_continuation": "Periodic orbits & cycle bifurcations",
+    "jaxwheel._periodic.branch_switching": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.hunting_cycle": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.critical": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.shooting": "Periodic orbits & cycle bifurcations",

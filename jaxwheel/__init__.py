@@ -75,26 +75,28 @@ from ._engine.system import (  # noqa: E402
     sigma_mode as sigma_mode,
     WheelsetSystem as WheelsetSystem,
 )
+from ._periodic.branch_switching import switch_branch as switch_branch  # noqa: E402
 from ._periodic.critical import (  # noqa: E402
     critical_speed as critical_speed,
     CriticalSpeed as CriticalSpeed,
     CriticalSpeedResult as CriticalSpeedResult,
     FoldSearch as FoldSearch,
 )
+from ._periodic.cycle_continuation import (  # noqa: E402
+    continue_cycles as continue_cycles,
+    CycleBranch as CycleBranch,
+    CycleContinuation as CycleContinuation,
+    CycleSpecialPoint as CycleSpecialPoint,
+)
 from ._periodic.hunting_cycle import (  # noqa: E402
     hunting_cycle as hunting_cycle,
     HuntingCycle as HuntingCycle,
 )
 from ._periodic.orbit import (  # noqa: E402
-    continue_cycles as continue_cycles,
-    CycleBranch as CycleBranch,
-    CycleContinuation as CycleContinuation,
-    CycleSpecialPoint as CycleSpecialPoint,
     periodic_orbit as periodic_orbit,
     PeriodicOrbit as PeriodicOrbit,
     Shooting as Shooting,
     ShootingResult as ShootingResult,
-    switch_branch as switch_branch,
 )
 from ._stationary.equilibria import (  # noqa: E402
     boundary_equilibria as boundary_equilibria,

@@ -21,12 +21,8 @@ from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 import jaxwheel as jw
 from jaxwheel._continuation.continuation import SpecialPoint
 from jaxwheel._periodic.critical import critical_speed
-from jaxwheel._periodic.orbit import (
-    _prepare,
-    continue_cycles,
-    periodic_orbit,
-    Shooting,
-)
+from jaxwheel._periodic.cycle_continuation import continue_cycles
+from jaxwheel._periodic.orbit import _prepare, periodic_orbit, Shooting
 from jaxwheel.cli._periodic import register
 
 

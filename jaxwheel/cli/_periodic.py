@@ -108,12 +108,12 @@ def _run_critical(args) -> int:
 def _run_cycles(args) -> int:
     import equinox as eqx
 
-    from .._periodic.orbit import (
+    from .._periodic.cycle_continuation import (
         bifurcation_name,
         continue_cycles,
         CycleContinuation,
-        periodic_orbit,
     )
+    from .._periodic.orbit import periodic_orbit
     from ._common import CommandError, prepare_output, refuse_sets, save_figure
 
     if args.start == args.stop:
