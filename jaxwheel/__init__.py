@@ -15,6 +15,9 @@ from ._misc.cache import enable_compilation_cache as _enable_compilation_cache  
 # off.
 _enable_compilation_cache()
 
+from ._analysis.bifurcation_diagram import (  # noqa: E402
+    BifurcationDiagram as BifurcationDiagram,
+)
 from ._analysis.classify import (  # noqa: E402
     AttractorKind as AttractorKind,
     Classification as Classification,
@@ -22,10 +25,9 @@ from ._analysis.classify import (  # noqa: E402
     classify_points as classify_points,
     Symmetry as Symmetry,
 )
-from ._analysis.diagram import (  # noqa: E402
-    BifurcationDiagram as BifurcationDiagram,
+from ._analysis.diagram import diagram as diagram  # noqa: E402
+from ._analysis.diagram_classify import (  # noqa: E402
     classify_diagram as classify_diagram,
-    diagram as diagram,
 )
 from ._analysis.lyapunov import (  # noqa: E402
     FilippovFlow as FilippovFlow,

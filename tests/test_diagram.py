@@ -12,6 +12,8 @@ import pytest
 
 import jaxwheel as jw
 import jaxwheel._analysis.diagram as diagram_module
+import jaxwheel._analysis.diagram_checkpoint as checkpoint_module
+import jaxwheel._analysis.diagram_classify as diagram_classify_module
 from jaxwheel.cli import main
 
 
@@ -160,7 +162,7 @@ def test_classify_diagram_mirror_pairs_and_exponents(tmp_path, monkeypatch):
     def no_recompute(*args, **kw):
         raise AssertionError("a checkpointed chunk was recomputed")
 
-    monkeypatch.setattr(diagram_module, "lyapunov_spectrum", no_recompute)
+    monkeypatch.setattr(diagram_classify_module, "lyapunov_spectrum", no_recompute)
     again = jw.classify_diagram(diag, **kwargs).classification
     np.testing.assert_array_equal(again.largest_exponent, full.largest_exponent)
 
@@ -513,7 +515,7 @@ def test_checkpoint_chunk_from_another_run_refused(tmp_path, monkeypatch):
     other.mkdir()
     # the same configuration file, but a chunk written by another configuration
     (other / "config.json").write_text((path / "config.json").read_text())
-    store = diagram_module._Checkpoint(
+    store = checkpoint_module._Checkpoint(
         tmp_path / "c",
         {"another": "run"},
         {"sweep": [(np.arange(1), 2)]},

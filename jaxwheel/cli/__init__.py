@@ -181,7 +181,8 @@ def _diagram_segments(diag, k: int) -> list[tuple[float, float, str]]:
 
 
 def _cmd_diagram(args):
-    from .._analysis.diagram import BifurcationDiagram, diagram
+    from .._analysis.bifurcation_diagram import BifurcationDiagram
+    from .._analysis.diagram import diagram
 
     if args.parameter not in field_names():
         raise CommandError(

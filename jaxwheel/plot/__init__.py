@@ -340,7 +340,7 @@ _PARAMETER_UNITS = {
 def _finished(diag):
     """Runs that ended without failure (`max_time_reached` too, as older files
     marked a stuck run)."""
-    from .._analysis.diagram import successful_or_stationary
+    from .._analysis.bifurcation_diagram import successful_or_stationary
 
     return successful_or_stationary(diag)
 
