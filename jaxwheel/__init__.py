@@ -147,9 +147,9 @@ from ._tuning.sensitivity import (  # noqa: E402
     Sensitivity as Sensitivity,
     sensitivity as sensitivity,
 )
-from ._tuning.tune import (  # noqa: E402
+from ._tuning.tune import tune as tune  # noqa: E402
+from ._tuning.tune_types import (  # noqa: E402
     Constraint as Constraint,
-    tune as tune,
     TuneResult as TuneResult,
 )
 from ._wheelset.contact import (  # noqa: E402

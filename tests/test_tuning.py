@@ -535,7 +535,7 @@ def test_unconverged_run_warns_and_reports_every_start():
 def test_progress_estimates_from_the_step_time(monkeypatch):
     # the first step (compilation) is timed apart; the estimate is the mean of the
     # others times the steps left (an upper bound: a run may converge earlier)
-    from jaxwheel._tuning import tune as _tune
+    from jaxwheel._tuning import tune_problem as _tune
 
     clock = iter([0.0, 30.0, 30.5, 31.0])
     monkeypatch.setattr(_tune.time, "perf_counter", lambda: next(clock))

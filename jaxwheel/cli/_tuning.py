@@ -102,7 +102,7 @@ def _parse_constraints(items):
     `hopf`, ...), a field, or a difference of two fields (`static_friction-
     kinetic_friction`)."""
     from .._tuning.objectives import objective_by_name
-    from .._tuning.tune import Constraint
+    from .._tuning.tune_types import Constraint
     from .._wheelset.params import field_names
 
     out = []
