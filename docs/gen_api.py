@@ -53,6 +53,8 @@ MODULE_AREAS = {
     "jaxwheel._stationary.states": "Stationary states & Hopf",
     "jaxwheel._stationary.hopf": "Stationary states & Hopf",
     "jaxwheel._stationary.lyapunov_coefficient": "Stationary states & Hopf",
+    "jaxwheel._continuation.types": "Continuation",
+    "jaxwheel._continuation.special_points": "Continuation",
     "jaxwheel._continuation.continuation": "Continuation",
     "jaxwheel._continuation.lens": "Continuation",
     "jaxwheel._engine.simulate": "Simulation & Poincare maps",

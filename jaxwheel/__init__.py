@@ -38,20 +38,22 @@ from ._analysis.lyapunov import (  # noqa: E402
     lyapunov_spectrum as lyapunov_spectrum,
     LyapunovSpectrum as LyapunovSpectrum,
 )
-from ._continuation.continuation import (  # noqa: E402
+from ._continuation.continuation import continuation as continuation  # noqa: E402
+from ._continuation.lens import (  # noqa: E402
+    as_lens as as_lens,
+    lens_fields as lens_fields,
+)
+from ._continuation.special_points import (  # noqa: E402
+    hopf_test_function as hopf_test_function,
+)
+from ._continuation.types import (  # noqa: E402
     AbstractBranch as AbstractBranch,
     AbstractContinuationAlgorithm as AbstractContinuationAlgorithm,
     bifurcation_name as bifurcation_name,
     Branch as Branch,
-    continuation as continuation,
     ContinuationStop as ContinuationStop,
-    hopf_test_function as hopf_test_function,
     PseudoArclength as PseudoArclength,
     SpecialPoint as SpecialPoint,
-)
-from ._continuation.lens import (  # noqa: E402
-    as_lens as as_lens,
-    lens_fields as lens_fields,
 )
 from ._engine.integrate import (  # noqa: E402
     EventDrivenSolver as EventDrivenSolver,

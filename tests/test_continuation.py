@@ -7,13 +7,9 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw  # noqa: F401  (enables x64)
-from jaxwheel._continuation.continuation import (
-    continuation,
-    ContinuationStop,
-    hopf_test_function,
-    PseudoArclength,
-    SpecialPoint,
-)
+from jaxwheel._continuation.continuation import continuation
+from jaxwheel._continuation.special_points import hopf_test_function
+from jaxwheel._continuation.types import ContinuationStop, PseudoArclength, SpecialPoint
 from jaxwheel._stationary.hopf import boundary_hopf
 from jaxwheel._stationary.states import boundary_branch, stationary_set
 

@@ -19,7 +19,7 @@ from jaxtyping import Array
 from test_lyapunov import A_STAR, C_RELAY, F_RELAY, OMEGA, Relay, RHO_RELAY
 
 import jaxwheel as jw
-from jaxwheel._continuation.continuation import SpecialPoint
+from jaxwheel._continuation.types import SpecialPoint
 from jaxwheel._periodic.critical import critical_speed
 from jaxwheel._periodic.cycle_continuation import continue_cycles
 from jaxwheel._periodic.orbit import _prepare, periodic_orbit, Shooting

@@ -5,22 +5,11 @@ critical eigenvector of the (half) map."""
 
 import numpy as np
 
-from .._continuation.continuation import (
-    bifurcation_name,
-    SpecialPoint,
-)
 from .._continuation.lens import _speed, as_lens, Where
+from .._continuation.types import bifurcation_name, SpecialPoint
 from .cycle_continuation import _Continuer, CycleContinuation, CycleSpecialPoint
-from .orbit import (
-    _half_jacobian,
-    _mirror,
-    _orbit,
-    _symmetric_tolerance,
-    PeriodicOrbit,
-)
-from .shooting import (
-    _Z,
-)
+from .orbit import _half_jacobian, _mirror, _orbit, _symmetric_tolerance, PeriodicOrbit
+from .shooting import _Z
 
 
 # ---------------------------------------------------------------------------------

@@ -12,14 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Complex, Float, Int
 
-from .._continuation.continuation import (
+from .._continuation.lens import _speed, as_lens, Where
+from .._continuation.types import (
     AbstractBranch,
     AbstractContinuationAlgorithm,
     bifurcation_name,
     ContinuationStop,
     SpecialPoint,
 )
-from .._continuation.lens import _speed, as_lens, Where
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float
 from .._misc.user_warning import warn_user
@@ -34,9 +34,7 @@ from .orbit import (
     _symmetric_tolerance,
     PeriodicOrbit,
 )
-from .shooting import (
-    Shooting,
-)
+from .shooting import Shooting
 
 
 # ---------------------------------------------------------------------------------

@@ -58,10 +58,8 @@ import jax.tree_util as jtu
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 
-from .._continuation.continuation import (
-    bifurcation_name as bifurcation_name,
-)
 from .._continuation.lens import _speed
+from .._continuation.types import bifurcation_name as bifurcation_name
 from .._engine.poincare import section_state
 from .._engine.system import AbstractFilippovSystem
 from .._misc.repr import pretty_repr

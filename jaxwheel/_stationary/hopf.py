@@ -27,8 +27,9 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Complex, Float, PyTree
 
-from .._continuation.continuation import _sorted_eigenvalues, lens_mask, set_by_mask
+from .._continuation.continuation import lens_mask, set_by_mask
 from .._continuation.lens import _speed, as_lens, Where
+from .._continuation.special_points import _sorted_eigenvalues
 from .._misc.repr import pretty_repr
 from .._wheelset.model import mode_field
 from .._wheelset.params import check_params, WheelsetParams

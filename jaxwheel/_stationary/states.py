@@ -14,13 +14,10 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Complex, Float
 
-from .._continuation.continuation import (
-    _sorted_eigenvalues,
-    Branch,
-    continuation,
-    PseudoArclength,
-)
+from .._continuation.continuation import continuation
 from .._continuation.lens import _speed, as_lens, Where
+from .._continuation.special_points import _sorted_eigenvalues
+from .._continuation.types import Branch, PseudoArclength
 from .._misc.repr import pretty_repr
 from .._wheelset.params import WheelsetParams
 from .equilibria import boundary_equilibria

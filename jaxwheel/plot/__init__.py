@@ -5,7 +5,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .._continuation.continuation import Branch, SpecialPoint
+from .._continuation.types import Branch, SpecialPoint
 from .._periodic.critical import CriticalSpeed, CriticalSpeedResult
 from .._stationary.hopf import HopfSweep, sign_changes
 
