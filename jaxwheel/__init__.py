@@ -29,14 +29,20 @@ from ._analysis.diagram import diagram as diagram  # noqa: E402
 from ._analysis.diagram_classify import (  # noqa: E402
     classify_diagram as classify_diagram,
 )
+from ._analysis.filippov_flow import FilippovFlow as FilippovFlow  # noqa: E402
 from ._analysis.lyapunov import (  # noqa: E402
-    FilippovFlow as FilippovFlow,
-    flow_largest_exponent as flow_largest_exponent,
-    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
     largest_lyapunov_exponent as largest_lyapunov_exponent,
-    LargestExponent as LargestExponent,
     lyapunov_spectrum as lyapunov_spectrum,
+)
+from ._analysis.lyapunov_qr import (  # noqa: E402
+    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
+)
+from ._analysis.lyapunov_results import (  # noqa: E402
+    LargestExponent as LargestExponent,
     LyapunovSpectrum as LyapunovSpectrum,
+)
+from ._analysis.lyapunov_two_orbit import (  # noqa: E402
+    flow_largest_exponent as flow_largest_exponent,
 )
 from ._continuation.continuation import continuation as continuation  # noqa: E402
 from ._continuation.lens import (  # noqa: E402

@@ -24,7 +24,7 @@ from jaxwheel._analysis.classify import (
     classify_points,
     Symmetry,
 )
-from jaxwheel._analysis.lyapunov import flow_lyapunov_spectrum
+from jaxwheel._analysis.lyapunov_qr import flow_lyapunov_spectrum
 from jaxwheel.cli._lyapunov import register
 
 

@@ -20,12 +20,10 @@ import numpy as np
 import pytest
 
 import jaxwheel as jw
-from jaxwheel._analysis.lyapunov import (
-    _generic_frame,
-    flow_largest_exponent,
-    flow_lyapunov_spectrum,
-    lyapunov_spectrum,
-)
+from jaxwheel._analysis.lyapunov import lyapunov_spectrum
+from jaxwheel._analysis.lyapunov_qr import flow_lyapunov_spectrum
+from jaxwheel._analysis.lyapunov_results import _generic_frame
+from jaxwheel._analysis.lyapunov_two_orbit import flow_largest_exponent
 from jaxwheel.cli._lyapunov import register
 from jaxwheel.plot._lyapunov import plot_lyapunov
 
