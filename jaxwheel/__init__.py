@@ -15,16 +15,16 @@ from ._misc.cache import enable_compilation_cache as _enable_compilation_cache  
 # off.
 _enable_compilation_cache()
 
+from ._analysis.attractor import classify_attractor as classify_attractor  # noqa: E402
 from ._analysis.bifurcation_diagram import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,
 )
-from ._analysis.classify import (  # noqa: E402
+from ._analysis.classification import (  # noqa: E402
     AttractorKind as AttractorKind,
     Classification as Classification,
-    classify_attractor as classify_attractor,
-    classify_points as classify_points,
     Symmetry as Symmetry,
 )
+from ._analysis.classify import classify_points as classify_points  # noqa: E402
 from ._analysis.diagram import diagram as diagram  # noqa: E402
 from ._analysis.diagram_classify import (  # noqa: E402
     classify_diagram as classify_diagram,

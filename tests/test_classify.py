@@ -18,12 +18,9 @@ import scipy.integrate
 from test_lyapunov import BETA, LORENZ_SPECTRUM, LORENZ_X0, LorenzFlow, RHO, SIGMA
 
 import jaxwheel as jw
-from jaxwheel._analysis.classify import (
-    AttractorKind,
-    classify_attractor,
-    classify_points,
-    Symmetry,
-)
+from jaxwheel._analysis.attractor import classify_attractor
+from jaxwheel._analysis.classification import AttractorKind, Symmetry
+from jaxwheel._analysis.classify import classify_points
 from jaxwheel._analysis.lyapunov_qr import flow_lyapunov_spectrum
 from jaxwheel.cli._lyapunov import register
 
@@ -232,10 +229,10 @@ def test_unconverged_period_four_decided_by_shooting():
     # within the cluster tolerance but already form 4 separate clusters. Shooting on
     # P^4 from the latest point decides them; a brute-force run with a 1000 s
     # transient is the independent check.
-    from jaxwheel._analysis.classify import (
+    from jaxwheel._analysis.classify import wheelset_thresholds
+    from jaxwheel._analysis.classify_shooting import (
         _clustered_periods,
         refine_undecided,
-        wheelset_thresholds,
     )
 
     v = 60.205

@@ -13,12 +13,7 @@ from .._engine.solution import RESULTS
 from .._misc.custom_types import Array, Float, Int
 from .._misc.repr import pretty_repr
 from .._wheelset.params import field_names, WheelsetParams
-from .classify import (
-    AttractorKind,
-    Classification,
-    kind_in_words,
-    Symmetry,
-)
+from .classification import AttractorKind, Classification, kind_in_words, Symmetry
 
 
 def _mirror_index(x0: np.ndarray) -> np.ndarray:

@@ -34,16 +34,8 @@ from .._engine.poincare import _run_section
 from .._misc.custom_types import Float
 from .._misc.traced import traced_numbers
 from .._wheelset.params import WheelsetParams
-from .bifurcation_diagram import (
-    _mirror_index,
-    _with_value,
-    BifurcationDiagram,
-)
-from .diagram_checkpoint import (
-    _Checkpoint,
-    _config,
-    _Run,
-)
+from .bifurcation_diagram import _mirror_index, _with_value, BifurcationDiagram
+from .diagram_checkpoint import _Checkpoint, _config, _Run
 from .diagram_classify import classify_diagram
 
 

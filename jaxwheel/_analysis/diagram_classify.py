@@ -14,17 +14,10 @@ from .bifurcation_diagram import (
     BifurcationDiagram,
     successful_or_stationary,
 )
-from .classify import (
-    apply_shooting,
-    AttractorKind,
-    classify_points,
-    refine_undecided,
-    wheelset_thresholds,
-)
-from .diagram_checkpoint import (
-    _Checkpoint,
-    _params_config,
-)
+from .classification import AttractorKind
+from .classify import classify_points, wheelset_thresholds
+from .classify_shooting import apply_shooting, refine_undecided
+from .diagram_checkpoint import _Checkpoint, _params_config
 from .lyapunov import lyapunov_spectrum
 
 

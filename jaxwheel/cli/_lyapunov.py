@@ -112,7 +112,8 @@ def _check_times(args) -> None:
 
 
 def _run_classify(args) -> int:
-    from .._analysis.classify import AttractorKind, classify_attractor, Symmetry
+    from .._analysis.attractor import classify_attractor
+    from .._analysis.classification import AttractorKind, Symmetry
 
     params = make_params(args)
     x0 = parse_state(args.x0)

@@ -250,7 +250,7 @@ def plot_diagram(
                  kinds=False).savefig("diagram_psi.png")
     ```
     """
-    from .._analysis.classify import AttractorKind
+    from .._analysis.classification import AttractorKind
 
     ndir = len(diag.directions)
     if fig is None:
@@ -384,7 +384,7 @@ KIND_COLORS = {
 def _strip_category(kind: int, period: int) -> str:
     """The strip's category of a run: its words (`KIND_WORDS`, the table every text
     of a kind reads), period-k lumped for k > 1."""
-    from .._analysis.classify import AttractorKind, KIND_WORDS
+    from .._analysis.classification import AttractorKind, KIND_WORDS
 
     return KIND_WORDS[AttractorKind(int(kind))].format(
         period=1 if int(period) == 1 else "k"
@@ -394,7 +394,7 @@ def _strip_category(kind: int, period: int) -> str:
 def _kind_strip(ax: Axes, diag) -> None:
     from matplotlib.patches import Patch
 
-    from .._analysis.classify import Symmetry
+    from .._analysis.classification import Symmetry
 
     c = diag.classification
     kind = np.asarray(c.kind)[:, :, 0]
