@@ -52,6 +52,8 @@ MODULE_AREAS = {
     "jaxwheel._stationary.equilibria": "Stationary states & Hopf",
     "jaxwheel._stationary.states": "Stationary states & Hopf",
     "jaxwheel._stationary.hopf": "Stationary states & Hopf",
+    "jaxwheel._stationary.smooth_hopf": "Stationary states & Hopf",
+    "jaxwheel._stationary.hopf_sweep": "Stationary states & Hopf",
     "jaxwheel._stationary.lyapunov_coefficient": "Stationary states & Hopf",
     "jaxwheel._continuation.types": "Continuation",
     "jaxwheel._continuation.special_points": "Continuation",

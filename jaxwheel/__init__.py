@@ -119,21 +119,25 @@ from ._stationary.hopf import (  # noqa: E402
     boundary_jacobians as boundary_jacobians,
     boundary_lyapunov_coefficient as boundary_lyapunov_coefficient,
     BoundaryHopf as BoundaryHopf,
-    conicity_study as conicity_study,
     critical_eigenvalue as critical_eigenvalue,
-    friction_free_hopf as friction_free_hopf,
-    friction_free_params as friction_free_params,
-    hopf_sweep as hopf_sweep,
-    HopfPoint as HopfPoint,
     HopfResult as HopfResult,
+)
+from ._stationary.hopf_sweep import (  # noqa: E402
+    conicity_study as conicity_study,
+    hopf_sweep as hopf_sweep,
     HopfSweep as HopfSweep,
     sign_changes as sign_changes,
-    smooth_hopf as smooth_hopf,
 )
 from ._stationary.lyapunov_coefficient import (  # noqa: E402
     criticality as criticality,
     first_lyapunov_coefficient as first_lyapunov_coefficient,
     LyapunovCoefficient as LyapunovCoefficient,
+)
+from ._stationary.smooth_hopf import (  # noqa: E402
+    friction_free_hopf as friction_free_hopf,
+    friction_free_params as friction_free_params,
+    HopfPoint as HopfPoint,
+    smooth_hopf as smooth_hopf,
 )
 from ._stationary.states import (  # noqa: E402
     boundary_branch as boundary_branch,

@@ -16,17 +16,18 @@ from jaxwheel._stationary.hopf import (
     boundary_hopf,
     boundary_hopf_function,
     boundary_lyapunov_coefficient,
-    conicity_study,
-    friction_free_hopf,
-    friction_free_params,
     HopfResult,
     side_field,
-    sign_changes,
-    smooth_hopf,
 )
+from jaxwheel._stationary.hopf_sweep import conicity_study, sign_changes
 from jaxwheel._stationary.lyapunov_coefficient import (
     criticality,
     first_lyapunov_coefficient,
+)
+from jaxwheel._stationary.smooth_hopf import (
+    friction_free_hopf,
+    friction_free_params,
+    smooth_hopf,
 )
 from jaxwheel.cli._hopf import parse_sets, register
 

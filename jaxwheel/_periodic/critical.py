@@ -59,14 +59,7 @@ from .._misc.repr import pretty_repr
 from .._misc.traced import as_float_leaves, traced_numbers
 from .._stationary.hopf import boundary_hopf
 from .._wheelset.params import check_params, WheelsetParams
-from .shooting import (
-    _Z,
-    at,
-    measure,
-    newton,
-    NewtonSolution,
-    Shooting,
-)
+from .shooting import _Z, at, measure, newton, NewtonSolution, Shooting
 
 
 _HOPF_SEARCH = (1.0, 1000.0)  # m/s, where B(V) = 0 is searched

@@ -13,12 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._stationary.hopf import (
-    boundary_hopf,
-    boundary_lyapunov_coefficient,
-    conicity_study,
-    sign_changes,
-)
+from .._stationary.hopf import boundary_hopf, boundary_lyapunov_coefficient
+from .._stationary.hopf_sweep import conicity_study, sign_changes
 from .._stationary.lyapunov_coefficient import criticality
 from .._wheelset.params import (  # (tests import it here)
     parse_sets as parse_sets,

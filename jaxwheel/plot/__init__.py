@@ -7,7 +7,7 @@ from matplotlib.figure import Figure
 
 from .._continuation.types import Branch, SpecialPoint
 from .._periodic.critical import CriticalSpeed, CriticalSpeedResult
-from .._stationary.hopf import HopfSweep, sign_changes
+from .._stationary.hopf_sweep import HopfSweep, sign_changes
 
 
 _STATE_LABELS = ("$y$ [m]", r"$\dot y$ [m/s]", r"$\psi$ [rad]", r"$\dot\psi$ [rad/s]")
