@@ -68,6 +68,7 @@ MODULE_AREAS = {
     "jaxwheel._periodic.cycle_continuation": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.branch_switching": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.hunting_cycle": "Periodic orbits & cycle bifurcations",
+    "jaxwheel._periodic.critical_result": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.critical": "Periodic orbits & cycle bifurcations",
     "jaxwheel._periodic.shooting": "Periodic orbits & cycle bifurcations",
     "jaxwheel._analysis.bifurcation_diagram": "Diagrams, Lyapunov & classification",

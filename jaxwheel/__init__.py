@@ -86,8 +86,8 @@ from ._engine.system import (  # noqa: E402
     WheelsetSystem as WheelsetSystem,
 )
 from ._periodic.branch_switching import switch_branch as switch_branch  # noqa: E402
-from ._periodic.critical import (  # noqa: E402
-    critical_speed as critical_speed,
+from ._periodic.critical import critical_speed as critical_speed  # noqa: E402
+from ._periodic.critical_result import (  # noqa: E402
     CriticalSpeed as CriticalSpeed,
     CriticalSpeedResult as CriticalSpeedResult,
     FoldSearch as FoldSearch,

@@ -16,7 +16,8 @@ from jaxtyping import ArrayLike
 
 from .._misc.custom_types import Array, Bool, Float
 from .._misc.repr import pretty_repr
-from .._periodic.critical import critical_speed, CriticalSpeed, CriticalSpeedResult
+from .._periodic.critical import critical_speed
+from .._periodic.critical_result import CriticalSpeed, CriticalSpeedResult
 from .._periodic.hunting_cycle import hunting_cycle
 from .._periodic.orbit import Shooting
 from .._stationary.hopf import boundary_hopf, HopfResult

@@ -52,7 +52,8 @@ def _pairs(values):
 def _run_critical(args) -> int:
     import equinox as eqx
 
-    from .._periodic.critical import critical_speed, CriticalSpeedResult, FoldSearch
+    from .._periodic.critical import critical_speed
+    from .._periodic.critical_result import CriticalSpeedResult, FoldSearch
     from ._common import refuse_sets
 
     refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")

@@ -6,7 +6,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from .._continuation.types import Branch, SpecialPoint
-from .._periodic.critical import CriticalSpeed, CriticalSpeedResult
+from .._periodic.critical_result import CriticalSpeed, CriticalSpeedResult
 from .._stationary.hopf_sweep import HopfSweep, sign_changes
 
 

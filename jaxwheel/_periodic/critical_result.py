@@ -1,0 +1,126 @@
+"""The options and the result of `jaxwheel.critical_speed`: how the fold of the cycle
+branch is searched (`FoldSearch`), the outcome codes (`CriticalSpeedResult`) and the
+result (`CriticalSpeed`)."""
+
+import equinox as eqx
+from jaxtyping import Array, Complex, Float, Int
+
+from .._misc.repr import pretty_repr
+from .shooting import Shooting
+
+
+class CriticalSpeedResult(eqx.Enumeration):
+    """Outcome of [`jaxwheel.critical_speed`][] (the `result` field)."""
+
+    successful = ""
+    no_fold = (
+        "The cycle branch reached `FoldSearch.min_amplitude` times its start amplitude "
+        "without turning: no fold of cycles (a supercritical Hopf point, or a fold at "
+        "a smaller amplitude)."
+    )
+    start_failed = (
+        "No cycle was found at the start (the motion decays to the stuck state, or "
+        "Newton did not converge): start at another speed or from another state."
+    )
+    continuation_failed = (
+        "The continuation in amplitude failed: Newton did not converge even with the "
+        "smallest step (the branch may end, e.g. in a grazing, or turn in amplitude)."
+    )
+    max_points = "The continuation reached `FoldSearch.max_points` points."
+    hopf_failed = (
+        "The Hopf speed was not found, and the default start speed is a multiple of it."
+    )
+
+
+@pretty_repr
+class FoldSearch(eqx.Module):
+    r"""How [`jaxwheel.critical_speed`][] finds the fold (module docstring).
+
+    **Arguments:**
+
+    - `ratio`: the first amplitude step, $a_{j+1} = a_j\cdot$`ratio` (in (0, 1)).
+    - `min_ratio`, `max_ratio`: the step adapts in between (halved in $\log a$ after
+        a failed correction, grown by 1.5 after one of at most 3 Newton steps).
+    - `min_amplitude`: the search stops (no fold) below this fraction of the start
+        amplitude.
+    - `max_points`: continuation points at most.
+    - `locate_rtol`: the fold's amplitude is located to this relative tolerance
+        (the speed, quadratic in it there, to about its square).
+    - `max_locate_steps`: iterations of each location (fold, crossing-sliding).
+    - `shooting`: the integrator and Newton options ([`jaxwheel.Shooting`][]).
+    """
+
+    ratio: float = 0.7
+    min_ratio: float = 0.999
+    max_ratio: float = 0.5
+    min_amplitude: float = 1e-3
+    max_points: int = 400
+    locate_rtol: float = 1e-9
+    max_locate_steps: int = 60
+    shooting: Shooting = Shooting()
+
+    def __check_init__(self):
+        if not (0 < self.max_ratio <= self.ratio <= self.min_ratio < 1):
+            raise ValueError(
+                "FoldSearch needs 0 < max_ratio <= ratio <= min_ratio < 1, got "
+                f"{self.max_ratio}, {self.ratio}, {self.min_ratio}."
+            )
+        if not (0 < self.min_amplitude < 1):
+            raise ValueError(
+                "FoldSearch.min_amplitude must lie in (0, 1), got "
+                f"{self.min_amplitude}."
+            )
+        if not (0 < self.locate_rtol < 1e-2):
+            raise ValueError(
+                f"FoldSearch.locate_rtol must lie in (0, 1e-2), got {self.locate_rtol}."
+            )
+        if int(self.max_points) < 2 or int(self.max_locate_steps) < 1:
+            raise ValueError("FoldSearch needs max_points >= 2, max_locate_steps >= 1.")
+
+
+@pretty_repr
+class CriticalSpeed(eqx.Module):
+    r"""Result of [`jaxwheel.critical_speed`][] (leading `*batch` axes under `vmap`).
+
+    **Fields:**
+
+    - `speed`: the nonlinear critical speed $V^*$ [m/s] (the value of the continued
+        parameter at the fold); differentiable in the parameters (module docstring).
+        NaN where `result` is not successful.
+    - `hopf_speed`: the nonsmooth Hopf speed $B(V) = 0$ of the boundary equilibria
+        ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found or not
+        asked for.
+    - `state`: the section state $(y, 0, \psi, \dot\psi)$ of the cycle at the fold;
+        `amplitude`: its $y$ there [m]; `period`: its period [s];
+        `map_multipliers`: its return-map multipliers (one is 1); `stick_time`: its
+        total stick time per period [s]. These carry no derivatives.
+    - `crossing_sliding_speed`, `crossing_sliding_state`: where the stick segments of
+        the hunting cycle appeared on the way down (NaN if none did).
+    - `approach_speed`, `approach_point`: a cycle of the branch just above the fold
+        (section coordinates), a warm start for nearby parameters (`start=`).
+    - `num_points`: continuation points; `evaluations`: integrations of a period.
+    - `result`: a [`jaxwheel.CriticalSpeedResult`][].
+
+    **Example:**
+
+    ```python
+    cs = jw.critical_speed(jw.WheelsetParams())
+    cs.speed - cs.hopf_speed  # the cycle branch folds 0.066 m/s above V_H
+    cs2 = jw.critical_speed(jw.WheelsetParams(conicity=0.16), start=cs)  # warm start
+    ```
+    """
+
+    speed: Float[Array, "*batch"]
+    hopf_speed: Float[Array, "*batch"]
+    state: Float[Array, "*batch 4"]
+    amplitude: Float[Array, "*batch"]
+    period: Float[Array, "*batch"]
+    map_multipliers: Complex[Array, "*batch 3"]
+    stick_time: Float[Array, "*batch"]
+    crossing_sliding_speed: Float[Array, "*batch"]
+    crossing_sliding_state: Float[Array, "*batch 4"]
+    approach_speed: Float[Array, "*batch"]
+    approach_point: Float[Array, "*batch 3"]
+    num_points: Int[Array, "*batch"]
+    evaluations: Int[Array, "*batch"]
+    result: CriticalSpeedResult

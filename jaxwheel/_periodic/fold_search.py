@@ -1,0 +1,365 @@
+r"""The search for the fold of the cycle branch behind `jaxwheel.critical_speed`, in
+JAX: one `lax.while_loop` that starts on the branch above the Hopf speed, continues
+it by pseudo-arclength steps (each corrected by the damped Newton of
+`jaxwheel._periodic.shooting`) and stops at the fold or at a crossing-sliding point
+(the method is in the notes of `jaxwheel._periodic.critical`)."""
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+from jaxtyping import Array
+
+from .critical_result import CriticalSpeedResult, FoldSearch
+from .shooting import newton, NewtonSolution
+
+
+_CORRECTOR_STEPS = 8  # Newton steps of a correction along the branch
+
+
+# phases of the search loop
+_START, _CONTINUE, _FOLD, _CROSSING, _DONE = 0, 1, 2, 3, 4
+
+
+def _i32(v):
+    return jnp.asarray(v, jnp.int32)
+
+
+class _Branch(eqx.Module):
+    # A converged point of the branch: u = (a, psi, psidot, mu), its tangent
+    # du/da, g = dmu/da and the signed arrival margin.
+    u: Array
+    tangent: Array
+    g: Array
+    margin: Array
+
+
+class _Carry(eqx.Module):
+    phase: Array
+    last: _Branch  # the last accepted continuation point
+    lo: _Branch  # bracket ends of a location (lo: the new side)
+    hi: _Branch
+    stuck: Array  # Illinois: the same end kept twice in a row (-1 lo, +1 hi, 0)
+    log_step: Array  # continuation step in log a
+    direction: Array  # +1: amplitude decreasing
+    target: Array  # amplitude of the next correction
+    predictor: Array
+    start_amplitude: Array
+    fold: NewtonSolution
+    crossing: Array  # (mu, y, psi, psidot) of the crossing-sliding point, NaN if none
+    crossing_done: Array
+    approach: Array  # (a, psi, psidot, mu)
+    points: Array
+    locate_steps: Array
+    evaluations: Array
+    result: Array
+
+
+def _tangent(sol: NewtonSolution):
+    """du/da and dmu/da at a point of the branch (NaN where F_(psi, psidot, mu) is
+    singular)."""
+    jac = sol.eval.jacobian
+    x = jnp.linalg.solve(jac[:, 1:], -jac[:, 0])
+    t = jnp.concatenate([jnp.ones((1,), x.dtype), x])
+    return t, x[2]
+
+
+def _value_of(phase):
+    if phase == _FOLD:
+        return lambda b: b.g
+    return lambda b: b.margin
+
+
+def _search(params, where, u_start, warm, k, alg: FoldSearch):
+    """The search loop (module docstring): one Newton solve per iteration."""
+    sh = alg.shooting
+    dtype = u_start.dtype
+    e_a = jnp.zeros((4,), dtype).at[0].set(1.0)
+    e_mu = jnp.zeros((4,), dtype).at[3].set(1.0)
+    nan4 = jnp.full((4,), jnp.nan, dtype)
+    empty = _Branch(u=nan4, tangent=nan4, g=jnp.asarray(jnp.nan, dtype), margin=nan4[0])
+    codes = CriticalSpeedResult
+    sol_shape = jax.eval_shape(lambda: newton(u_start, e_mu, 0.0, params, where, k, sh))
+    sol0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), sol_shape)
+    h_min = -jnp.log(jnp.asarray(alg.min_ratio, dtype))
+    h_max = -jnp.log(jnp.asarray(alg.max_ratio, dtype))
+    h_first = -jnp.log(jnp.asarray(alg.ratio, dtype))
+
+    def cond(c: _Carry):
+        return c.phase != _DONE
+
+    def step(b: _Branch, h, direction):
+        # the next amplitude: a step h in log a, and at most a 5 % change of the
+        # speed along the tangent (near a fast cycle the branch is steep in V(a))
+        a = b.u[0]
+        da = jnp.where(direction > 0, a * (1 - jnp.exp(-h)), a * (jnp.exp(h) - 1))
+        scale = jnp.maximum(jnp.abs(b.u[3]), 1.0)  # a parameter near 0: absolute
+        cap = 0.05 * scale / jnp.maximum(jnp.abs(b.g), 1e-300)
+        cap = cap * jnp.minimum(1.0, h / h_first)  # a failed step shortens both
+        return a - direction * jnp.minimum(da, cap)
+
+    def predict(b: _Branch, a):
+        return b.u + b.tangent * (a - b.u[0])
+
+    def finish(c: _Carry, code) -> _Carry:
+        return eqx.tree_at(
+            lambda c: (c.phase, c.result), c, (_i32(_DONE), _i32(code._value))
+        )
+
+    def secant(a_lo, a_hi, f_lo, f_hi, ok=True):
+        # the secant's zero, or the midpoint where it leaves the bracket
+        a = a_hi - f_hi * (a_hi - a_lo) / (f_hi - f_lo)
+        inside = ok & jnp.isfinite(a) & ((a - a_lo) * (a - a_hi) < 0)
+        return jnp.where(inside, a, 0.5 * (a_lo + a_hi))
+
+    def bracket_secant(lo: _Branch, hi: _Branch, value: Callable):
+        return secant(lo.u[0], hi.u[0], value(lo), value(hi))
+
+    def body(c: _Carry) -> _Carry:
+        starting = c.phase == _START
+        con = jnp.where(starting & ~warm, e_mu, e_a)
+        d = jnp.where(starting & ~warm, u_start[3], c.target)
+        u0 = jnp.where(starting, u_start, c.predictor)
+        u0 = jnp.where(starting, u0, u0.at[0].set(c.target))
+        # a correction along the branch that needs more than a few Newton steps
+        # means too long a step: fail fast and shorten it
+        limit = jnp.where(starting, sh.max_iterations, _CORRECTOR_STEPS)
+        sol = newton(u0, con, d, params, where, k, sh, c.phase != _DONE, limit)
+        ok = sol.result == 0
+        t, g = _tangent(sol)
+        ok = ok & jnp.isfinite(g)
+        here = _Branch(u=sol.u, tangent=t, g=g, margin=sol.eval.margin)
+        c = eqx.tree_at(lambda c: c.evaluations, c, c.evaluations + sol.evaluations)
+
+        def on_start(c):
+            direction = jnp.where(g > 0, 1.0, -1.0).astype(dtype)
+            target = step(here, c.log_step, direction)
+            c = eqx.tree_at(
+                lambda c: (
+                    c.phase,
+                    c.last,
+                    c.direction,
+                    c.target,
+                    c.predictor,
+                    c.start_amplitude,
+                    c.approach,
+                    c.points,
+                ),
+                c,
+                (
+                    _i32(_CONTINUE),
+                    here,
+                    direction,
+                    target,
+                    predict(here, target),
+                    here.u[0],
+                    here.u,
+                    c.points + 1,
+                ),
+            )
+            return jax.lax.cond(
+                ok, lambda c: c, lambda c: finish(c, codes.start_failed), c
+            )
+
+        def continued(c):
+            # the fold: g changes sign; crossing-sliding: the margin does
+            fold = jnp.sign(g) != jnp.sign(c.last.g)
+            cross = (~c.crossing_done) & (c.last.margin > 0) & (here.margin <= 0)
+
+            def bracket(c, phase):
+                c = eqx.tree_at(
+                    lambda c: (
+                        c.phase,
+                        c.lo,
+                        c.hi,
+                        c.stuck,
+                        c.locate_steps,
+                    ),
+                    c,
+                    (_i32(phase), here, c.last, _i32(0), _i32(0)),
+                )
+                value = _value_of(phase)
+                a = bracket_secant(c.lo, c.hi, value)
+                return eqx.tree_at(
+                    lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
+                )
+
+            def advance(c):
+                grow = jnp.where(sol.steps <= 3, 1.5, 1.0)
+                h = jnp.minimum(c.log_step * grow, h_max)
+                target = step(here, h, c.direction)
+                small = target < alg.min_amplitude * c.start_amplitude
+                c = eqx.tree_at(
+                    lambda c: (
+                        c.last,
+                        c.log_step,
+                        c.target,
+                        c.predictor,
+                        c.points,
+                        c.approach,
+                    ),
+                    c,
+                    (here, h, target, predict(here, target), c.points + 1, here.u),
+                )
+                c = jax.lax.cond(
+                    small, lambda c: finish(c, codes.no_fold), lambda c: c, c
+                )
+                return jax.lax.cond(
+                    c.points >= alg.max_points,
+                    lambda c: finish(c, codes.max_points),
+                    lambda c: c,
+                    c,
+                )
+
+            # both in one step: the crossing first (its location then tells on
+            # which side of it the fold lies)
+            return jax.lax.cond(
+                cross,
+                lambda c: bracket(c, _CROSSING),
+                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), advance, c),
+                c,
+            )
+
+        def shrink(c):
+            h = 0.5 * c.log_step
+            target = step(c.last, h, c.direction)
+            c = eqx.tree_at(
+                lambda c: (c.log_step, c.target, c.predictor),
+                c,
+                (h, target, predict(c.last, target)),
+            )
+            return jax.lax.cond(
+                h < h_min,
+                lambda c: finish(c, codes.continuation_failed),
+                lambda c: c,
+                c,
+            )
+
+        def on_continue(c):
+            return jax.lax.cond(ok, continued, shrink, c)
+
+        def on_locate(c):
+            def val(b):
+                return jnp.where(c.phase == _CROSSING, b.margin, b.g)
+
+            value = val(here)
+            same_as_hi = jnp.sign(value) == jnp.sign(val(c.hi))
+            pick = lambda x, y, which: jax.tree.map(  # noqa: E731
+                lambda a, b: jnp.where(which, a, b), x, y
+            )
+            lo = pick(c.lo, pick(here, c.lo, ok), same_as_hi)
+            hi = pick(pick(here, c.hi, ok), c.hi, same_as_hi)
+            # Illinois: halve the value kept at an end that stays twice in a row,
+            # and keep it halved (cumulative: a value near round-off at the
+            # moving end otherwise holds the secant there, 1e-16 per step)
+            stuck = jnp.where(ok, jnp.where(same_as_hi, -1, 1), 0).astype(jnp.int32)
+            halve = (stuck == c.stuck) & (stuck != 0)
+
+            def halved(b: _Branch, on):
+                f = jnp.where(on, 0.5, 1.0)
+                return eqx.tree_at(
+                    lambda b: (b.g, b.margin),
+                    b,
+                    (
+                        jnp.where(c.phase == _FOLD, f * b.g, b.g),
+                        jnp.where(c.phase == _CROSSING, f * b.margin, b.margin),
+                    ),
+                )
+
+            lo = halved(lo, halve & (stuck == -1))
+            hi = halved(hi, halve & (stuck == 1))
+            a_lo, a_hi = lo.u[0], hi.u[0]
+            a = secant(a_lo, a_hi, val(lo), val(hi), ok)
+            near_lo = jnp.abs(a - a_lo) < jnp.abs(a - a_hi)
+            pred = jnp.where(near_lo, predict(lo, a), predict(hi, a))
+            width = jnp.abs(a_hi - a_lo)
+            converged = width <= alg.locate_rtol * jnp.abs(here.u[0])
+            steps = c.locate_steps + 1
+            c = eqx.tree_at(
+                lambda c: (c.lo, c.hi, c.stuck, c.target, c.predictor, c.locate_steps),
+                c,
+                (lo, hi, stuck, a, pred, steps),
+            )
+            at_fold = c.phase == _FOLD
+
+            def found_fold(c):
+                c = eqx.tree_at(lambda c: c.fold, c, sol)
+                return finish(c, codes.successful)
+
+            def found_crossing(c):
+                point = jnp.concatenate([here.u[3:], here.u[:3]])
+                c = eqx.tree_at(
+                    lambda c: (c.crossing, c.crossing_done),
+                    c,
+                    (point, jnp.asarray(True)),
+                )
+
+                def resume(c):
+                    # the fold is still ahead: continue from the crossing point
+                    target = step(here, c.log_step, c.direction)
+                    return eqx.tree_at(
+                        lambda c: (c.phase, c.last, c.target, c.predictor),
+                        c,
+                        (_i32(_CONTINUE), here, target, predict(here, target)),
+                    )
+
+                def fold_between(c):
+                    # the step crossed both: the fold lies between the point
+                    # before it and the crossing point
+                    c = eqx.tree_at(
+                        lambda c: (c.phase, c.lo, c.hi, c.stuck, c.locate_steps),
+                        c,
+                        (_i32(_FOLD), here, c.last, _i32(0), _i32(0)),
+                    )
+                    a = bracket_secant(c.lo, c.hi, _value_of(_FOLD))
+                    return eqx.tree_at(
+                        lambda c: (c.target, c.predictor), c, (a, predict(c.hi, a))
+                    )
+
+                passed = jnp.sign(here.g) != jnp.sign(c.last.g)
+                return jax.lax.cond(passed, fold_between, resume, c)
+
+            done = ok & (converged | (value == 0))
+            c = jax.lax.cond(
+                done,
+                lambda c: jax.lax.cond(at_fold, found_fold, found_crossing, c),
+                lambda c: c,
+                c,
+            )
+            return jax.lax.cond(
+                (c.phase != _DONE) & (steps >= alg.max_locate_steps),
+                lambda c: finish(c, codes.continuation_failed),
+                lambda c: c,
+                c,
+            )
+
+        return jax.lax.switch(
+            jnp.clip(c.phase, 0, 3),
+            [on_start, on_continue, on_locate, on_locate],
+            c,
+        )
+
+    zero = jnp.asarray(0, jnp.int32)
+    init = _Carry(
+        phase=_i32(_START),
+        last=empty,
+        lo=empty,
+        hi=empty,
+        stuck=zero,
+        log_step=-jnp.log(jnp.asarray(alg.ratio, dtype)),
+        direction=jnp.asarray(1.0, dtype),
+        target=u_start[0],
+        predictor=u_start,
+        start_amplitude=u_start[0],
+        fold=sol0,
+        crossing=nan4,
+        crossing_done=jnp.asarray(False),
+        approach=nan4,
+        points=zero,
+        locate_steps=zero,
+        evaluations=zero,
+        result=zero,
+    )
+    return jax.lax.while_loop(cond, body, init)
