@@ -92,6 +92,9 @@ MODULE_AREAS = {
     "jaxwheel._tuning.tune_problem": "Tuning & sensitivity",
     "jaxwheel._tuning.tune_target": "Tuning & sensitivity",
     "jaxwheel.plot": "Plotting",
+    "jaxwheel.plot._stationary": "Plotting",
+    "jaxwheel.plot._diagram": "Plotting",
+    "jaxwheel.plot._orbits": "Plotting",
     "jaxwheel.plot._tuning": "Plotting",
     "jaxwheel.plot._lyapunov": "Plotting",
 }

@@ -34,7 +34,8 @@ class CriticalSpeedResult(eqx.Enumeration):
 
 @pretty_repr
 class FoldSearch(eqx.Module):
-    r"""How [`jaxwheel.critical_speed`][] finds the fold (module docstring).
+    r"""How [`jaxwheel.critical_speed`][] finds the fold (notes of
+    `jaxwheel._periodic.critical`).
 
     **Arguments:**
 
@@ -85,7 +86,8 @@ class CriticalSpeed(eqx.Module):
     **Fields:**
 
     - `speed`: the nonlinear critical speed $V^*$ [m/s] (the value of the continued
-        parameter at the fold); differentiable in the parameters (module docstring).
+        parameter at the fold); differentiable in the parameters (notes of
+        `jaxwheel._periodic.critical`).
         NaN where `result` is not successful.
     - `hopf_speed`: the nonsmooth Hopf speed $B(V) = 0$ of the boundary equilibria
         ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found or not

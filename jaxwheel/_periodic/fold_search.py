@@ -73,7 +73,8 @@ def _value_of(phase):
 
 
 def _search(params, where, u_start, warm, k, alg: FoldSearch):
-    """The search loop (module docstring): one Newton solve per iteration."""
+    """The search loop (module docstring of `jaxwheel._periodic.critical`): one Newton
+    solve per iteration."""
     sh = alg.shooting
     dtype = u_start.dtype
     e_a = jnp.zeros((4,), dtype).at[0].set(1.0)

@@ -22,7 +22,8 @@ from .tune_types import (
 
 
 class _Problem(eqx.Module):
-    """The scaled problem `x -> (f, c, ok)` of `optimize` (module docstring)."""
+    """The scaled problem `x -> (f, c, ok)` of `optimize` (module docstring of
+    `jaxwheel._tuning.tune`)."""
 
     objective: AbstractObjective
     constraints: tuple[Constraint, ...]
