@@ -44,8 +44,8 @@ def switch_branch(
         $F(z, \mu) = P^{2k}(z;\mu) - z$, in which $D_zP^{2k} = (D_zP^k)^2$ has the
         multiplier $+1$ with the same $v$;
     - symmetry breaking of a symmetric cycle ($P^k = G^2$, $G$ the half map; see the
-        notes of `jaxwheel._periodic.orbit`): $DG\,v = -v$, so $D_zP^k v = v$, and the new problem is
-        $F(z, \mu) = P^k(z;\mu) - z$ itself.
+        notes of `jaxwheel._periodic.orbit`): $DG\,v = -v$, so $D_zP^k v = v$, and
+        the new problem is $F(z, \mu) = P^k(z;\mu) - z$ itself.
 
     In either, $(v, 0)$ and the old branch's tangent $t_1 = (z^{*\prime}, 1)$ span
     the null space of $[D_zF,\ \partial_\mu F]$ at the branch point, and the new
