@@ -15,41 +15,51 @@ from ._misc.cache import enable_compilation_cache as _enable_compilation_cache  
 # off.
 _enable_compilation_cache()
 
-from ._analysis.classify import (  # noqa: E402
+from ._analysis.attractor import classify_attractor as classify_attractor  # noqa: E402
+from ._analysis.bifurcation_diagram import (  # noqa: E402
+    BifurcationDiagram as BifurcationDiagram,
+)
+from ._analysis.classification import (  # noqa: E402
     AttractorKind as AttractorKind,
     Classification as Classification,
-    classify_attractor as classify_attractor,
-    classify_points as classify_points,
     Symmetry as Symmetry,
 )
-from ._analysis.diagram import (  # noqa: E402
-    BifurcationDiagram as BifurcationDiagram,
+from ._analysis.classify import classify_points as classify_points  # noqa: E402
+from ._analysis.diagram import diagram as diagram  # noqa: E402
+from ._analysis.diagram_classify import (  # noqa: E402
     classify_diagram as classify_diagram,
-    diagram as diagram,
 )
+from ._analysis.filippov_flow import FilippovFlow as FilippovFlow  # noqa: E402
 from ._analysis.lyapunov import (  # noqa: E402
-    FilippovFlow as FilippovFlow,
-    flow_largest_exponent as flow_largest_exponent,
-    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
     largest_lyapunov_exponent as largest_lyapunov_exponent,
-    LargestExponent as LargestExponent,
     lyapunov_spectrum as lyapunov_spectrum,
+)
+from ._analysis.lyapunov_qr import (  # noqa: E402
+    flow_lyapunov_spectrum as flow_lyapunov_spectrum,
+)
+from ._analysis.lyapunov_results import (  # noqa: E402
+    LargestExponent as LargestExponent,
     LyapunovSpectrum as LyapunovSpectrum,
 )
-from ._continuation.continuation import (  # noqa: E402
+from ._analysis.lyapunov_two_orbit import (  # noqa: E402
+    flow_largest_exponent as flow_largest_exponent,
+)
+from ._continuation.continuation import continuation as continuation  # noqa: E402
+from ._continuation.lens import (  # noqa: E402
+    as_lens as as_lens,
+    lens_fields as lens_fields,
+)
+from ._continuation.special_points import (  # noqa: E402
+    hopf_test_function as hopf_test_function,
+)
+from ._continuation.types import (  # noqa: E402
     AbstractBranch as AbstractBranch,
     AbstractContinuationAlgorithm as AbstractContinuationAlgorithm,
     bifurcation_name as bifurcation_name,
     Branch as Branch,
-    continuation as continuation,
     ContinuationStop as ContinuationStop,
-    hopf_test_function as hopf_test_function,
     PseudoArclength as PseudoArclength,
     SpecialPoint as SpecialPoint,
-)
-from ._continuation.lens import (  # noqa: E402
-    as_lens as as_lens,
-    lens_fields as lens_fields,
 )
 from ._engine.integrate import (  # noqa: E402
     AbstractSection as AbstractSection,
@@ -77,26 +87,28 @@ from ._engine.system import (  # noqa: E402
     Mode as Mode,
     SigmaKind as SigmaKind,
 )
-from ._periodic.critical import (  # noqa: E402
-    critical_speed as critical_speed,
+from ._periodic.branch_switching import switch_branch as switch_branch  # noqa: E402
+from ._periodic.critical import critical_speed as critical_speed  # noqa: E402
+from ._periodic.critical_result import (  # noqa: E402
     CriticalSpeed as CriticalSpeed,
     CriticalSpeedResult as CriticalSpeedResult,
     FoldSearch as FoldSearch,
+)
+from ._periodic.cycle_continuation import (  # noqa: E402
+    continue_cycles as continue_cycles,
+    CycleBranch as CycleBranch,
+    CycleContinuation as CycleContinuation,
+    CycleSpecialPoint as CycleSpecialPoint,
 )
 from ._periodic.hunting_cycle import (  # noqa: E402
     hunting_cycle as hunting_cycle,
     HuntingCycle as HuntingCycle,
 )
 from ._periodic.orbit import (  # noqa: E402
-    continue_cycles as continue_cycles,
-    CycleBranch as CycleBranch,
-    CycleContinuation as CycleContinuation,
-    CycleSpecialPoint as CycleSpecialPoint,
     periodic_orbit as periodic_orbit,
     PeriodicOrbit as PeriodicOrbit,
     Shooting as Shooting,
     ShootingResult as ShootingResult,
-    switch_branch as switch_branch,
 )
 from ._stationary.equilibria import (  # noqa: E402
     boundary_equilibria as boundary_equilibria,
@@ -109,21 +121,25 @@ from ._stationary.hopf import (  # noqa: E402
     boundary_jacobians as boundary_jacobians,
     boundary_lyapunov_coefficient as boundary_lyapunov_coefficient,
     BoundaryHopf as BoundaryHopf,
-    conicity_study as conicity_study,
     critical_eigenvalue as critical_eigenvalue,
-    friction_free_hopf as friction_free_hopf,
-    friction_free_params as friction_free_params,
-    hopf_sweep as hopf_sweep,
-    HopfPoint as HopfPoint,
     HopfResult as HopfResult,
+)
+from ._stationary.hopf_sweep import (  # noqa: E402
+    conicity_study as conicity_study,
+    hopf_sweep as hopf_sweep,
     HopfSweep as HopfSweep,
     sign_changes as sign_changes,
-    smooth_hopf as smooth_hopf,
 )
 from ._stationary.lyapunov_coefficient import (  # noqa: E402
     criticality as criticality,
     first_lyapunov_coefficient as first_lyapunov_coefficient,
     LyapunovCoefficient as LyapunovCoefficient,
+)
+from ._stationary.smooth_hopf import (  # noqa: E402
+    friction_free_hopf as friction_free_hopf,
+    friction_free_params as friction_free_params,
+    HopfPoint as HopfPoint,
+    smooth_hopf as smooth_hopf,
 )
 from ._stationary.states import (  # noqa: E402
     boundary_branch as boundary_branch,
@@ -145,9 +161,9 @@ from ._tuning.sensitivity import (  # noqa: E402
     Sensitivity as Sensitivity,
     sensitivity as sensitivity,
 )
-from ._tuning.tune import (  # noqa: E402
+from ._tuning.tune import tune as tune  # noqa: E402
+from ._tuning.tune_types import (  # noqa: E402
     Constraint as Constraint,
-    tune as tune,
     TuneResult as TuneResult,
 )
 from ._wheelset.contact import (  # noqa: E402

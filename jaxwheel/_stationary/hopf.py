@@ -1,6 +1,7 @@
-r"""Hopf points: the nonsmooth criterion $B = 0$ at the boundary equilibria, the smooth
-Hopf point of any field, the wheelset's first Lyapunov coefficient, and batched Hopf
-studies along a second parameter (conicity).
+r"""Hopf points: the nonsmooth criterion $B = 0$ at the boundary equilibria and the
+wheelset's first Lyapunov coefficient there (the smooth Hopf point of any field is in
+`jaxwheel._stationary.smooth_hopf`, batched Hopf studies along a second parameter
+such as conicity in `jaxwheel._stationary.hopf_sweep`).
 
 **The wheelset's two Hopf criteria.** Each side field $f_\pm$ has its boundary
 equilibrium $x_\pm = (0, 0, \pm\psi^*, 0)$ on $\Sigma$; it depends on the creep law and
@@ -17,18 +18,15 @@ is exactly the smooth Hopf point of $f_+$ at $x_+$ (and of $f_-$ at $x_-$), whic
 why its first Lyapunov coefficient is that of $f_+$ at $x_+$.
 """
 
-import dataclasses
-from collections.abc import Callable
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optimistix as optx
-from jaxtyping import Array, ArrayLike, Complex, Float, PyTree
+from jaxtyping import Array, ArrayLike, Complex, Float
 
-from .._continuation.continuation import _sorted_eigenvalues, lens_mask, set_by_mask
+from .._continuation.continuation import lens_mask, set_by_mask
 from .._continuation.lens import _speed, as_lens, Where
+from .._continuation.special_points import _sorted_eigenvalues
 from .._misc.repr import pretty_repr
 from .._wheelset.model import mode_field
 from .._wheelset.params import check_params, WheelsetParams
@@ -210,30 +208,6 @@ class BoundaryHopf(eqx.Module):
     result: HopfResult
 
 
-@pretty_repr
-class HopfPoint(eqx.Module):
-    r"""A Hopf point of a smooth field.
-
-    **Fields:** `parameter` (value of `where(params)`), `params` (with it set),
-    `state` (the equilibrium), `eigenvalues` (of $f_x$ there, by decreasing real part),
-    `frequency` ($\omega$), `result` (a [`jaxwheel.HopfResult`][]).
-
-    **Example:**
-
-    ```python
-    point = jw.friction_free_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
-    point.parameter, point.state  # 44.11195 m/s at x = 0
-    ```
-    """
-
-    parameter: Float[Array, ""]
-    params: PyTree
-    state: Float[Array, " n"]
-    eigenvalues: Complex[Array, " n"]
-    frequency: Float[Array, ""]
-    result: HopfResult
-
-
 def _grid(search: tuple[float, float], num: int, dtype) -> Float[Array, " num"]:
     lo, hi = search
     if lo > 0 and hi > 0:
@@ -397,176 +371,6 @@ def boundary_hopf(
     )
 
 
-def _equilibrium(f, x0, params, solver, max_steps):
-    sol = optx.root_find(
-        lambda x, p: f(x, p),
-        solver,
-        x0,
-        args=params,
-        max_steps=max_steps,
-        throw=False,
-        adjoint=optx.ImplicitAdjoint(),
-    )
-    ok = sol.result == optx.RESULTS.successful
-    return jnp.where(ok, sol.value, jnp.nan)
-
-
-@eqx.filter_jit
-def _smooth_hopf(
-    f, x0, params, guess, mask, search, num_search, solver, max_steps, throw
-):
-    def test(p):
-        x = _equilibrium(f, x0, p, solver, max_steps)
-        return _critical_ratio(jax.jacfwd(f)(x, p))
-
-    value, result = _locate(
-        test, params, mask, guess, search, num_search, solver, max_steps, throw
-    )
-    p = set_by_mask(params, mask, jnp.where(jnp.isfinite(value), value, guess))
-    x = _equilibrium(f, x0, p, solver, max_steps)
-    eig = _sorted_eigenvalues(jax.jacfwd(f)(x, p))
-    return HopfPoint(
-        parameter=value,
-        params=p,
-        state=x,
-        eigenvalues=eig,
-        frequency=critical_eigenvalue(eig).imag,
-        result=result,
-    )
-
-
-def smooth_hopf(
-    f: Callable[[Float[Array, " n"], PyTree], Float[Array, " n"]],
-    x0: ArrayLike,
-    params: PyTree,
-    where: Where,
-    *,
-    guess: ArrayLike | None = None,
-    search: tuple[float, float] | None = None,
-    num_search: int = _NUM_SEARCH,
-    solver: optx.AbstractRootFinder = _DEFAULT_SOLVER,
-    max_steps: int = 64,
-    throw: bool = True,
-) -> HopfPoint:
-    r"""Hopf point of a smooth field `f(x, params)` in the parameter
-    $\mu$ = `where(params)`, by the standard test function
-
-    $$\tau(\mu) = \frac{\alpha(\mu)}{\omega(\mu)},\qquad
-      \alpha + i\omega = \text{critical eigenvalue of } f_x(x^*(\mu), \mu),$$
-
-    where $x^*(\mu)$ is the equilibrium continued from `x0` by Newton's method at each
-    $\mu$ (implicit adjoint), and $\tau = 0$ is found by Newton's method on $\mu$.
-    Differentiable in the other parameters by the implicit function theorem. For the
-    wheelset's friction-free field see [`jaxwheel.friction_free_hopf`][].
-
-    **Arguments:**
-
-    - `f`: the field `f(x, params)`, smooth near the equilibrium.
-    - `x0`: an equilibrium guess, reused as Newton's start at every $\mu$.
-    - `params`: any pytree passed to `f` (other values held fixed).
-    - `where`: lens of the located parameter $\mu$ in `params`, or its field name
-        (a key for a dict).
-    - `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw`: as
-        [`jaxwheel.boundary_hopf`][] (`solver` and `max_steps` also serve the
-        equilibrium solve).
-
-    **Returns:** a [`jaxwheel.HopfPoint`][].
-
-    **Example:**
-
-    ```python
-    # the supercritical Hopf normal form, Hopf point at mu = 0
-    def f(x, p):
-        mu, r2 = p["mu"], x @ x
-        return jnp.array([mu * x[0] - x[1] - x[0] * r2, x[0] + mu * x[1] - x[1] * r2])
-
-    params = {"mu": jnp.array(-0.5)}
-    point = jw.smooth_hopf(f, jnp.zeros(2), params, lambda p: p["mu"],
-                           search=(-1.0, 1.0))
-    point.parameter, point.frequency  # 0.0, 1.0
-    ```
-    """
-    x0 = jnp.asarray(x0, dtype=float)
-    where = as_lens(where, params)
-    if guess is None:
-        guess = where(params)
-    guess = jnp.asarray(guess, dtype=float)
-    return _smooth_hopf(
-        f,
-        x0,
-        params,
-        guess,
-        lens_mask(params, where),
-        _check_search(search),
-        num_search,
-        solver,
-        max_steps,
-        throw,
-    )
-
-
-def friction_free_params(params: WheelsetParams) -> WheelsetParams:
-    r"""`params` with both damper forces set to zero (the smooth wheelset of Knudsen,
-    Feldberg & True 1992): $F_s = F_k = 0$, so $F_\mu \equiv 0$.
-
-    **Arguments:**
-
-    - `params`: a [`jaxwheel.WheelsetParams`][].
-
-    **Returns:** a [`jaxwheel.WheelsetParams`][] with `static_friction` and
-    `kinetic_friction` zero, everything else unchanged.
-
-    **Example:**
-
-    ```python
-    smooth = jw.friction_free_params(jw.WheelsetParams(speed=45.0))
-    jw.f_plus(0.0, jnp.array([0.001, 0.0, 0.0, 0.0]), smooth)
-    ```
-    """
-    zero = jnp.zeros_like(params.static_friction)
-    return eqx.tree_at(
-        lambda p: (p.static_friction, p.kinetic_friction), params, (zero, zero)
-    )
-
-
-def friction_free_hopf(
-    params: WheelsetParams,
-    where: Where = _speed,
-    **kwargs,
-) -> HopfPoint:
-    r"""Hopf point of the friction-free wheelset ($F_s = F_k = 0$) at its equilibrium
-    $x = 0$, by [`jaxwheel.smooth_hopf`][].
-
-    At zero creepage the creep law has a cone ($F_R/\xi_R = C(1 - u/3 + \dots)$ with
-    $u \propto |\xi|$), so the field is only $C^1$ at $x = 0$: its Jacobian there is
-    the linear-creep Jacobian ($F_x = C\xi_x/\Phi$, $F_y = C\xi_y/\Psi$, the guarded
-    law gives exactly that) and the Hopf speed is that of the linear model, 44.11195
-    m/s at the defaults; $l_1$ is not defined there (second derivatives jump).
-
-    **Arguments:**
-
-    - `params`: a [`jaxwheel.WheelsetParams`][] (its damper forces are ignored).
-    - `where`: lens (or field name) of the located parameter (default: the speed).
-    - `**kwargs`: `guess`, `search`, `num_search`, `solver`, `max_steps`, `throw` of
-        [`jaxwheel.smooth_hopf`][].
-
-    **Returns:** a [`jaxwheel.HopfPoint`][] (`state` is $x = 0$, `params` have
-    $F_s = F_k = 0$).
-
-    **Example:**
-
-    ```python
-    point = jw.friction_free_hopf(jw.WheelsetParams(), search=(1.0, 1000.0))
-    point.parameter  # 44.11195 m/s
-    ```
-    """
-    x0 = jnp.zeros((4,), dtype=jnp.result_type(float))
-    where = as_lens(where, params)
-    args = (friction_free_params(params), jnp.asarray(1.0, dtype=x0.dtype))  # f_+
-    point = smooth_hopf(side_field, x0, args, lambda a: where(a[0]), **kwargs)
-    return dataclasses.replace(point, params=point.params[0])
-
-
 @eqx.filter_jit
 def _boundary_lyapunov_coefficient(params, side):
     params = check_params(params)
@@ -611,167 +415,3 @@ def boundary_lyapunov_coefficient(
     if side not in (1, -1):
         raise ValueError(f"side must be +1 or -1, got {side}.")
     return _boundary_lyapunov_coefficient(params, jnp.asarray(float(side)))
-
-
-@pretty_repr
-class HopfSweep(eqx.Module):
-    r"""Nonsmooth Hopf point and its $l_1$ along a second parameter.
-
-    **Fields** (leading axis: the sweep): `value` (the swept parameter), `speed`
-    ($V_H$), `frequency` ($\omega_+$), `l1` (of $f_+$ at $x_+$, normalisation of
-    [`jaxwheel.boundary_lyapunov_coefficient`][]), `eigenvalues` (of $f_+$'s Jacobian
-    at $V_H$), all NaN where no Hopf point was found, and `result` (a
-    [`jaxwheel.HopfResult`][] per value).
-
-    **Example:**
-
-    ```python
-    sweep = jw.conicity_study(jw.WheelsetParams(), jnp.linspace(0.02, 0.5, 25))
-    jw.sign_changes(sweep.value, sweep.l1)  # where l1 changes sign (if anywhere)
-    ```
-    """
-
-    value: Float[Array, " k"]
-    speed: Float[Array, " k"]
-    frequency: Float[Array, " k"]
-    l1: Float[Array, " k"]
-    eigenvalues: Complex[Array, "k 4"]
-    result: HopfResult
-
-
-@eqx.filter_jit
-def _hopf_sweep(params, values, mask, search, num_search, solver, max_steps):
-    params = check_params(params)
-    speed_mask = lens_mask(params, _speed)
-
-    def one(value):
-        p = set_by_mask(params, mask, value)
-        hopf = _boundary_hopf_impl(
-            p, p.speed, speed_mask, search, num_search, solver, max_steps, False
-        )
-        lc = first_lyapunov_coefficient(side_field, hopf.x_plus, (hopf.params, 1.0))
-        found = hopf.result == HopfResult.successful
-        return (
-            hopf.parameter,
-            jnp.where(found, hopf.frequency, jnp.nan),
-            jnp.where(found, lc.l1, jnp.nan),
-            jnp.where(found, hopf.eigenvalues_plus, jnp.nan),
-            hopf.result,
-        )
-
-    speed, frequency, l1, eig, result = jax.vmap(one)(values)
-    return HopfSweep(
-        value=values,
-        speed=speed,
-        frequency=frequency,
-        l1=l1,
-        eigenvalues=eig,
-        result=result,
-    )
-
-
-def hopf_sweep(
-    params: WheelsetParams,
-    values: ArrayLike,
-    where: Where = _conicity,
-    *,
-    search: tuple[float, float] | None = (1.0, 1000.0),
-    num_search: int = _NUM_SEARCH,
-    solver: optx.AbstractRootFinder = _DEFAULT_SOLVER,
-    max_steps: int = 64,
-) -> HopfSweep:
-    r"""$V_H$ ($B = 0$ in the speed) and $l_1$ for each value of the parameter
-    `where` (conicity by default), batched with `jax.vmap` and compiled once per
-    (options, number of values): new values or another lens do not recompile.
-
-    Each lane searches `search` (m/s) for the sign change of $B$ and polishes it with
-    Newton; failed lanes are NaN with their `result` set (no exception).
-
-    For each value $c_k$: $V_H(c_k)$ solves $B(V, c_k) = 0$ (see
-    [`jaxwheel.boundary_hopf_function`][]) and $l_1(c_k)$ is that of $f_+$ at $x_+$
-    there.
-
-    **Arguments:**
-
-    - `params`: a scalar [`jaxwheel.WheelsetParams`][] (the other values).
-    - `values`: 1-D array of values of the swept parameter.
-    - `where`: lens (or field name) of the swept parameter (default: the conicity).
-    - `search`: the speed interval searched for $B = 0$ [m/s].
-    - `num_search`, `solver`, `max_steps`: as [`jaxwheel.boundary_hopf`][].
-
-    **Returns:** a [`jaxwheel.HopfSweep`][].
-
-    **Example:**
-
-    ```python
-    fs = jnp.linspace(400.0, 2000.0, 9)
-    sweep = jw.hopf_sweep(jw.WheelsetParams(), fs, lambda p: p.static_friction)
-    sweep.speed, sweep.l1
-    ```
-    """
-    values = jnp.asarray(values, dtype=float)
-    if values.ndim != 1:
-        raise ValueError("values must be a 1-D array.")
-    mask = lens_mask(params, where)
-    return _hopf_sweep(
-        params, values, mask, _check_search(search), num_search, solver, max_steps
-    )
-
-
-def conicity_study(
-    params: WheelsetParams, conicities: ArrayLike, **kwargs
-) -> HopfSweep:
-    r"""[`jaxwheel.hopf_sweep`][] in the conicity $\lambda$ (Fig. 23/24 of Zhang, True
-    & Dai 2018): $V_H(\lambda)$ and $l_1(\lambda)$. $V_H$ falls roughly as
-    $\lambda^{-1/2}$ (123.72 m/s at 0.02, 24.262 m/s at 0.5).
-
-    $$V_H(\lambda):\ B(V_H, \lambda) = 0$$
-
-    **Arguments:**
-
-    - `params`: a scalar [`jaxwheel.WheelsetParams`][] (its conicity is replaced).
-    - `conicities`: 1-D array of conicities $\lambda$.
-    - `**kwargs`: `search`, `num_search`, `solver`, `max_steps` of
-        [`jaxwheel.hopf_sweep`][].
-
-    **Returns:** a [`jaxwheel.HopfSweep`][] (`value` = the conicities).
-
-    **Example:**
-
-    ```python
-    import jaxwheel.plot
-    sweep = jw.conicity_study(jw.WheelsetParams(), jnp.linspace(0.02, 0.5, 49))
-    fig = jaxwheel.plot.plot_conicity_study(sweep)
-    ```
-    """
-    return hopf_sweep(params, conicities, _conicity, **kwargs)
-
-
-def sign_changes(values: ArrayLike, signal: ArrayLike) -> np.ndarray:
-    r"""Where `signal` changes sign along `values` (concrete arrays; linear
-    interpolation between neighbours, NaN entries skipped).
-
-    $$v^* = v_i - s_i\frac{v_{i+1} - v_i}{s_{i+1} - s_i}\quad\text{for each } i
-      \text{ with } s_i s_{i+1} < 0$$
-
-    **Arguments:**
-
-    - `values`: 1-D array, the abscissae $v_i$.
-    - `signal`: 1-D array of the same length, $s_i$.
-
-    **Returns:** a numpy array of the interpolated zeros, in order.
-
-    **Example:**
-
-    ```python
-    jw.sign_changes([0.0, 1.0, 2.0, 3.0], [1.0, -1.0, -2.0, 2.0])  # [0.5, 2.5]
-    ```
-    """
-    values = np.asarray(values, dtype=float)
-    signal = np.asarray(signal, dtype=float)
-    keep = np.isfinite(signal)
-    values, signal = values[keep], signal[keep]
-    i = np.nonzero(signal[:-1] * signal[1:] < 0)[0]
-    return values[i] - signal[i] * (values[i + 1] - values[i]) / (
-        signal[i + 1] - signal[i]
-    )

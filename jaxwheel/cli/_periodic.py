@@ -52,7 +52,8 @@ def _pairs(values):
 def _run_critical(args) -> int:
     import equinox as eqx
 
-    from .._periodic.critical import critical_speed, CriticalSpeedResult, FoldSearch
+    from .._periodic.critical import critical_speed
+    from .._periodic.critical_result import CriticalSpeedResult, FoldSearch
     from ._common import refuse_sets
 
     refuse_sets(args, ("speed",), "critical-speed finds the speed (--start-speed).")
@@ -108,12 +109,12 @@ def _run_critical(args) -> int:
 def _run_cycles(args) -> int:
     import equinox as eqx
 
-    from .._periodic.orbit import (
+    from .._periodic.cycle_continuation import (
         bifurcation_name,
         continue_cycles,
         CycleContinuation,
-        periodic_orbit,
     )
+    from .._periodic.orbit import periodic_orbit
     from ._common import CommandError, prepare_output, refuse_sets, save_figure
 
     if args.start == args.stop:
