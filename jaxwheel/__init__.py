@@ -61,18 +61,16 @@ from ._continuation.types import (  # noqa: E402
     PseudoArclength as PseudoArclength,
     SpecialPoint as SpecialPoint,
 )
-from ._engine.integrate import (  # noqa: E402
-    AbstractSection as AbstractSection,
-    EventDrivenSolver as EventDrivenSolver,
-    GeneralSection as GeneralSection,
-    initial_mode as initial_mode,
-    SystemSection as SystemSection,
-)
 from ._engine.poincare import (  # noqa: E402
     poincare as poincare,
     return_map as return_map,
     section_coordinates as section_coordinates,
     section_state as section_state,
+)
+from ._engine.sections import (  # noqa: E402
+    AbstractSection as AbstractSection,
+    GeneralSection as GeneralSection,
+    SystemSection as SystemSection,
 )
 from ._engine.simulate import simulate as simulate  # noqa: E402
 from ._engine.solution import (  # noqa: E402
@@ -81,9 +79,11 @@ from ._engine.solution import (  # noqa: E402
     Stats as Stats,
     Trajectory as Trajectory,
 )
+from ._engine.solver import EventDrivenSolver as EventDrivenSolver  # noqa: E402
 from ._engine.sweep import sweep as sweep  # noqa: E402
 from ._engine.system import (  # noqa: E402
     AbstractFilippovSystem as AbstractFilippovSystem,
+    initial_mode as initial_mode,
     Mode as Mode,
     SigmaKind as SigmaKind,
 )
@@ -96,6 +96,8 @@ from ._periodic.critical_result import (  # noqa: E402
 )
 from ._periodic.cycle_continuation import (  # noqa: E402
     continue_cycles as continue_cycles,
+)
+from ._periodic.cycle_types import (  # noqa: E402
     CycleBranch as CycleBranch,
     CycleContinuation as CycleContinuation,
     CycleSpecialPoint as CycleSpecialPoint,

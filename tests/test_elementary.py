@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwheel._engine.integrate import _dense_coefficients, _dense_weights, _horner
+from jaxwheel._engine.runge_kutta import _dense_coefficients, _dense_weights, _horner
 from jaxwheel._misc.elementary import exp_nonpositive, inverse_root
 
 

@@ -12,7 +12,8 @@ import pytest
 from hypothesis import given, HealthCheck, settings, strategies as st
 
 import jaxwheel as jw
-from jaxwheel._engine.integrate import _Options, EventDrivenSolver, run_lanes
+from jaxwheel._engine.integrate import _Options, run_lanes
+from jaxwheel._engine.solver import EventDrivenSolver
 from jaxwheel._engine.system import filippov_rule
 from jaxwheel._wheelset.coefficients import Coefficients
 

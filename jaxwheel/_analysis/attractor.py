@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._engine.integrate import EventDrivenSolver
 from .._engine.poincare import poincare
 from .._engine.solution import RESULTS
+from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem
 from .._misc.custom_types import ArrayLike, Float
 from .._wheelset.params import field_names, WheelsetParams

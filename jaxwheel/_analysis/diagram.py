@@ -29,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._continuation.lens import lens_fields, Where
-from .._engine.integrate import EventDrivenSolver
 from .._engine.poincare import _run_section
+from .._engine.solver import EventDrivenSolver
 from .._misc.custom_types import Float
 from .._misc.traced import traced_numbers
 from .._wheelset.params import WheelsetParams

@@ -12,7 +12,7 @@ import zlib
 import equinox as eqx
 import numpy as np
 
-from .._engine.integrate import EventDrivenSolver
+from .._engine.solver import EventDrivenSolver
 from .._misc.user_warning import warn_user
 from .._wheelset.params import field_names, WheelsetParams
 

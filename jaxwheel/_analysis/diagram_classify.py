@@ -8,7 +8,7 @@ import pathlib
 import jax.numpy as jnp
 import numpy as np
 
-from .._engine.integrate import EventDrivenSolver
+from .._engine.solver import EventDrivenSolver
 from .bifurcation_diagram import (
     _with_value,
     BifurcationDiagram,

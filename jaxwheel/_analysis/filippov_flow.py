@@ -8,8 +8,8 @@ import equinox as eqx
 import jax.lax as lax
 import jax.numpy as jnp
 
-from .._engine.integrate import EventDrivenSolver
 from .._engine.simulate import broadcast_inputs, simulate
+from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem, start_mode
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float

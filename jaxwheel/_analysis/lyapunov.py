@@ -31,8 +31,8 @@ not much larger.
 
 import jax.numpy as jnp
 
-from .._engine.integrate import EventDrivenSolver
 from .._engine.simulate import broadcast_lanes
+from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem
 from .._misc.custom_types import ArrayLike, Float
 from .._wheelset.params import WheelsetParams

@@ -29,161 +29,29 @@ Finished lanes are masked, and the loop stops when every lane is done, so buffer
 written in place and never copied per iteration.
 """
 
-import functools
-from fractions import Fraction
 from typing import Any, NamedTuple
 
-import diffrax
 import equinox as eqx
 import equinox.internal as eqxi
 import jax
 import jax.lax as lax
 import jax.numpy as jnp
-import numpy as np
 
 from .._misc.elementary import inverse_root
-from .._misc.repr import pretty_repr
-from .solution import RESULTS
-from .system import (
-    AbstractFilippovSystem,
-    as_system,
-    check_params_first,
-    Parameters,
-    start_mode,
+from .._misc.traced import traced_float, traced_int
+from .event_location import _find_event, _locate_if_any
+from .runge_kutta import (
+    _dense_coefficients,
+    _dense_weights,
+    _horner,
+    _initial_dt,
+    _rk_step,
+    _rms,
 )
-
-
-@pretty_repr
-class EventDrivenSolver(eqx.Module):
-    r"""The algorithm: a diffrax Runge-Kutta method inside each mode, an ode45-style
-    controller, and event location on the dense output.
-
-    **Arguments:**
-
-    - `solver`: an explicit adaptive diffrax solver with dense output
-        (`diffrax.Dopri5()` default, `diffrax.Tsit5()`, `diffrax.Dopri8()`).
-    - `safety`, `factormin`, `factormax`: the step-size controller
-        $h_{n+1} = h_n\,\mathrm{clip}(\text{safety}\cdot\text{err}^{-1/(p+1)},
-        \text{factormin}, \text{factormax})$ after *every* step, accepted or not (as
-        MATLAB's ode45 does; diffrax's PID controller never shrinks after an accepted
-        step, which here costs accuracy near switches).
-    - `event_samples`: sub-intervals of each step on which the event function's sign
-        is checked (the guard against two crossings in one step).
-    - `root_iterations`: safeguarded Newton iterations on the dense output (Newton
-        converges quadratically from the secant start on a sub-interval of the step:
-        4 reach machine precision).
-    - `dtmax`: the largest step [s] (`None`: only the stability bound). Steps are
-        always bounded by $2/\rho$, $\rho$ the system's fast rate
-        (`AbstractFilippovSystem.fast_rate`): the controller sees only the state's
-        error, which is 0 at an exact equilibrium (a stuck stationary state), and
-        anything carried along without error control (tangents of `jax.jvp`, a
-        perturbation) must stay inside the explicit stability region
-        $|h\lambda| \lesssim 3.3$ (Dopri5) of the fast modes. `dtmax` bounds them
-        further.
-
-    **Example:**
-
-    ```python
-    import diffrax
-    solver = jw.EventDrivenSolver(diffrax.Tsit5(), event_samples=16, dtmax=0.01)
-    traj = jw.simulate(jw.WheelsetParams(), [0.01, 0, 0, 0], 5.0, solver=solver)
-    ```
-    """
-
-    solver: diffrax.AbstractAdaptiveSolver = diffrax.Dopri5()
-    safety: float = eqx.field(default=0.9, static=True)
-    factormin: float = eqx.field(default=0.2, static=True)
-    factormax: float = eqx.field(default=10.0, static=True)
-    event_samples: int = eqx.field(default=8, static=True)
-    root_iterations: int = eqx.field(default=4, static=True)
-    dtmax: float | None = eqx.field(default=None, static=True)
-
-    def __check_init__(self):
-        if not (0 < self.safety <= 1):
-            raise ValueError(f"safety must be in (0, 1], got {self.safety}.")
-        if not (0 < self.factormin < 1 < self.factormax):
-            raise ValueError("need 0 < factormin < 1 < factormax.")
-        if self.event_samples < 1 or self.root_iterations < 1:
-            raise ValueError("event_samples and root_iterations must be >= 1.")
-        if self.dtmax is not None and not (0 < self.dtmax < float("inf")):
-            raise ValueError(f"dtmax must be None or finite and > 0, got {self.dtmax}.")
-
-
-@pretty_repr
-class AbstractSection(eqx.Module):
-    r"""A Poincare section the loop records while it integrates (recording does not
-    change the dynamics). Two kinds:
-
-    - [`jaxwheel.SystemSection`][]: the section the system declares
-        (`AbstractFilippovSystem.on_section`), a set of its events: for the wheelset
-        the paper's $\{\dot y = 0,\ y \ge 0\}$ reached from $\dot y > 0$;
-    - [`jaxwheel.GeneralSection`][]: a hyperplane $c\cdot x = d$ crossed in a
-        direction, located on the dense output.
-    """
-
-
-@pretty_repr
-class SystemSection(AbstractSection):
-    r"""The section the system declares: the events for which
-    `AbstractFilippovSystem.on_section` holds (the default section of
-    [`jaxwheel.poincare`][], [`jaxwheel.return_map`][] and shooting). Its points are
-    events the loop locates anyway, exactly on $\Sigma$.
-
-    **Example:**
-
-    ```python
-    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
-                      transient=5.0, n_points=4, section=jw.SystemSection())
-    sec.points[:, 1]  # 0: the points lie on Sigma
-    ```
-    """
-
-
-@pretty_repr
-class GeneralSection(AbstractSection):
-    r"""A linear Poincare section $h(x) = c\cdot x - d = 0$ crossed in `direction`
-    (+1: $h$ increasing, -1: decreasing, 0: both). Recording it does not change the
-    dynamics.
-
-    $$h(x) = c\cdot x - d$$
-
-    A crossing is located on the step's dense output as an event is (a sign change
-    of $h$ between the solver's `event_samples` points, then Newton), at most one per
-    step; the steps are not cut there.
-
-    **Fields:**
-
-    - `normal`: $c$, shape `(4,)`, in the state's units `[y, ydot, psi, psidot]`;
-        one section for all lanes.
-    - `offset`: $d$, a scalar (default 0).
-    - `direction`: +1 (crossings with $h$ increasing, the default), -1 (decreasing)
-        or 0 (both).
-
-    **Example** (the section $\{y = 0\}$ crossed with $\dot y > 0$):
-
-    ```python
-    section = jw.GeneralSection(normal=jnp.array([1.0, 0.0, 0.0, 0.0]), direction=1)
-    sec = jw.poincare(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0],
-                      transient=5.0, n_points=4, section=section)
-    sec.points[:, 1], sec.return_times  # ydot at y = 0; the period 0.194 s
-    ```
-    """
-
-    normal: Any
-    offset: Any = 0.0
-    direction: int = eqx.field(default=1, static=True)
-
-    def __check_init__(self):
-        if self.direction not in (-1, 0, 1):
-            raise ValueError(f"direction must be -1, 0 or 1, got {self.direction}.")
-
-
-def _traced_float(value):
-    return jnp.asarray(value, dtype=jnp.result_type(float))
-
-
-def _traced_int(value):
-    return jnp.asarray(value, dtype=jnp.int32)
+from .sections import AbstractSection, SystemSection
+from .solution import RESULTS
+from .solver import EventDrivenSolver
+from .system import AbstractFilippovSystem, start_mode
 
 
 class _Options(eqx.Module):
@@ -191,9 +59,9 @@ class _Options(eqx.Module):
     under `jit` (a new value reuses the compiled loop); the other fields fix buffer
     shapes and code paths, so they are static."""
 
-    rtol: Any = eqx.field(converter=_traced_float)
-    atol: Any = eqx.field(converter=_traced_float)
-    max_steps: Any = eqx.field(converter=_traced_int)
+    rtol: Any = eqx.field(converter=traced_float)
+    atol: Any = eqx.field(converter=traced_float)
+    max_steps: Any = eqx.field(converter=traced_int)
     max_events: int = eqx.field(static=True)
     num_saves: int = eqx.field(static=True)
     record_events: bool = eqx.field(static=True)
@@ -237,219 +105,6 @@ def _write(buffer, index, take, value):
     would touch every lane's buffer at every step (most steps record nothing),
     and at hundreds of lanes those cache misses cost more than the step."""
     return buffer.at[jnp.where(take, index, buffer.shape[0])].set(value, mode="drop")
-
-
-def _find_event(value, thetas, start_value, iterations, accept):
-    """First zero of `value` (positive at the start) in an accepted step sampled at
-    `thetas` (the step's normalised time): returns whether there is one and where
-    (the step's end if not)."""
-    g = lax.stop_gradient(jax.vmap(value)(thetas))
-    g = g.at[0].set(start_value)  # the step starts exactly at the state it was given
-    has, k = _first_sign_change(g[:-1], g[1:])
-    has = has & accept
-    return has, _locate_if_any(has, value, thetas, g, k, iterations)
-
-
-def _locate_if_any(has, fun, nodes, values, k, iterations):
-    """The root of `fun` in [nodes[k], nodes[k + 1]] where `has`, else nodes[-1].
-    The root find runs only when some lane of the batch has one (an unbatched
-    predicate, so a real branch under vmap, not a select): most steps have none."""
-    return lax.cond(
-        eqxi.unvmap_any(has),
-        lambda: _locate(
-            fun, nodes[k], nodes[k + 1], values[k], values[k + 1], iterations
-        ),
-        lambda: nodes[-1],
-    )
-
-
-def _first_sign_change(g_left, g_right):
-    hit = (g_left > 0) & (g_right <= 0)
-    return jnp.any(hit), jnp.argmax(hit)
-
-
-def _locate(fun, ta, tb, ga, gb, iterations):
-    r"""Root of `fun` in the bracket [ta, tb] with fun(ta) > 0 >= fun(tb).
-
-    Safeguarded Newton from the secant point (bisection whenever Newton would leave
-    the bracket), unrolled; then one Newton step from the converged point held
-    constant, so that derivatives are the implicit-function ones.
-    """
-    ta, tb, ga, gb = map(lax.stop_gradient, (ta, tb, ga, gb))
-    denom = jnp.where(ga - gb > 0, ga - gb, 1.0)
-    t = jnp.clip(ta + ga * (tb - ta) / denom, ta, tb)
-    a, b = ta, tb
-    for _ in range(iterations):
-        g, dg = jax.jvp(fun, (t,), (jnp.ones_like(t),))
-        g, dg = lax.stop_gradient(g), lax.stop_gradient(dg)
-        a = jnp.where(g > 0, t, a)
-        b = jnp.where(g > 0, b, t)
-        newton = t - g / jnp.where(dg == 0, 1.0, dg)
-        ok = (dg != 0) & (newton > a) & (newton < b)
-        t = jnp.where(ok, newton, 0.5 * (a + b))
-    t0 = lax.stop_gradient(t)
-    g, dg = jax.jvp(fun, (t0,), (jnp.ones_like(t0),))
-    # the correction is ~1e-16 in value; it exists for its derivative
-    return t0 - jnp.where(dg == 0, 0.0, g / jnp.where(dg == 0, 1.0, dg))
-
-
-def initial_mode(params: Parameters, x0):
-    r"""Mode of the wheelset at the start: $\operatorname{sign}(\dot y)$ off
-    $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$.
-
-    $$s_0 = \begin{cases} \operatorname{sign}\dot y & \dot y \ne 0,\\
-      0 & \dot y = 0,\ |R| < F_s,\\
-      \operatorname{sign}(-R) & \dot y = 0,\ |R| \ge F_s,\end{cases}\qquad
-      R = 2F_y + 2K_s y$$
-
-    This is the mode [`jaxwheel.simulate`][] and the other solvers start in.
-
-    **Arguments:**
-
-    - `params`: a [`jaxwheel.WheelsetParams`][] (leaves broadcast against `x0`'s
-        batch shape), or any [`jaxwheel.AbstractFilippovSystem`][].
-    - `x0`: state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
-
-    **Returns:** the mode, an int32 array (the batch shape of `x0` broadcast with the
-    parameters'): +1 ($\dot y > 0$), -1 ($\dot y < 0$) or 0 (stick).
-
-    **Example:**
-
-    ```python
-    p = jw.WheelsetParams(speed=50.0)
-    jw.initial_mode(p, [0.0, 0.1, 0.0, 0.0])  # 1: off Sigma, ydot > 0
-    jw.initial_mode(p, [0.0, 0.0, 0.0, 0.0])  # 0: R = 0 < F_s, stuck
-    jw.initial_mode(p, [0.01, 0.0, 0.0, 0.0])  # -1: R = 2 K_s y = 2e4 N > F_s
-    ```
-    """
-    check_params_first("initial_mode", params, x0, "x0")
-    x0 = jnp.asarray(x0)
-    return start_mode(
-        as_system(params, check=False), tuple(x0[..., i] for i in range(4))
-    )
-
-
-def _rms(xs):
-    return jnp.sqrt(sum(x * x for x in xs) / len(xs))
-
-
-def _initial_dt(x0, f, order, rtol, atol):
-    """Hairer & Wanner's starting step (Solving ODEs I, sec. II.4)."""
-    f0 = f(x0)
-    scale = tuple(atol + rtol * jnp.abs(c) for c in x0)
-    d0 = _rms([c / s for c, s in zip(x0, scale)])
-    d1 = _rms([c / s for c, s in zip(f0, scale)])
-    h0 = jnp.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
-    f1 = f(tuple(c + h0 * k for c, k in zip(x0, f0)))
-    d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale)]) / h0
-    dm = jnp.maximum(d1, d2)
-    h1 = jnp.where(
-        dm <= 1e-15,
-        jnp.maximum(1e-6, h0 * 1e-3),
-        (0.01 / jnp.where(dm > 0, dm, 1.0)) ** (1.0 / (order + 1)),
-    )
-    return lax.stop_gradient(jnp.minimum(100 * h0, h1))
-
-
-def _rk_step(tableau, f, x, k0, dt):
-    """One explicit Runge-Kutta step with a diffrax Butcher tableau, stages unrolled
-    (zero coefficients skipped). Returns y1, the error estimate, the k-space stages
-    for the tableau's dense interpolation, and f(y1) when the tableau is FSAL."""
-    ks = [k0]
-    for row in tableau.a_lower:
-        xi = tuple(
-            x[c] + dt * sum(float(a) * ks[j][c] for j, a in enumerate(row) if a != 0)
-            for c in range(len(x))
-        )
-        ks.append(f(xi))
-
-    def combine(weights):
-        return tuple(
-            dt * sum(float(w) * ks[j][c] for j, w in enumerate(weights) if w != 0)
-            for c in range(len(x))
-        )
-
-    increment = combine(tableau.b_sol)
-    y1 = tuple(x[c] + increment[c] for c in range(len(x)))
-    y_error = combine(tableau.b_error)
-    f1 = ks[-1] if tableau.fsal else f(y1)
-    return y1, y_error, ks, f1
-
-
-@functools.cache
-def _dense_weights(interpolation_cls, num_stages: int) -> tuple:
-    r"""The solver's dense output as a polynomial in the step's normalised time.
-
-    A diffrax Runge-Kutta interpolant on $[0, 1]$ is linear in
-    $v = (y_0, y_1, h k_1, \dots, h k_m)$ and polynomial in $s$:
-    $y(s) = \sum_d s^d\, (W v)_d$. $W$ is read off the interpolant itself: sampled
-    at $s = j/32$ for each unit vector $v$, the lowest degree whose interpolant
-    through some of the samples (0 and 1 among them) reproduces all of them. The
-    loop then evaluates the dense output by Horner's rule with constant weights: no
-    stacked stage arrays, no matrix products, all fused with the step.
-
-    **Returns:** $W$ as a tuple of rows (one per power of $s$) of Python floats.
-    """
-    n_in = 2 + num_stages
-    nodes = np.arange(33) / 32
-    with jax.ensure_compile_time_eval():
-
-        def value(v):
-            interp = interpolation_cls(t0=0.0, t1=1.0, y0=v[0], y1=v[1], k=v[2:])
-            return jax.vmap(interp.evaluate)(jnp.asarray(nodes))
-
-        samples = np.asarray(jax.jit(jax.vmap(value, out_axes=1))(jnp.eye(n_in)))
-    scale = np.abs(samples).max()
-    for degree in range(1, 16):
-        # interpolate d + 1 of the samples (0 and 1 among them) in exact rational
-        # arithmetic, so that y(0) = y0 holds exactly; accept the degree if the
-        # polynomial reproduces all 33 samples
-        index = np.unique(np.round(np.linspace(0, 32, degree + 1)).astype(int))
-        weights = _solve_rational(nodes[index], samples[index])
-        powers = nodes[:, None] ** np.arange(degree + 1)
-        if np.abs(powers @ weights - samples).max() <= 1e-13 * scale:
-            break
-    else:
-        raise NotImplementedError(
-            f"{interpolation_cls.__name__} is not a polynomial of degree < 16 in time."
-        )
-    return tuple(tuple(float(w) for w in row) for row in weights)
-
-
-def _solve_rational(nodes, values):
-    """Coefficients (lowest power first) of the polynomials through `values` (one
-    column each) at `nodes`, by Gaussian elimination in exact fractions."""
-    nodes = [Fraction(float(t)) for t in nodes]
-    n = len(nodes)
-    rows = [
-        [t**j for j in range(n)] + [Fraction(float(v)) for v in vals]
-        for t, vals in zip(nodes, values)
-    ]
-    for i in range(n):
-        pivot = next(r for r in range(i, n) if rows[r][i] != 0)
-        rows[i], rows[pivot] = rows[pivot], rows[i]
-        for r in range(n):
-            if r != i and rows[r][i] != 0:
-                factor = rows[r][i] / rows[i][i]
-                rows[r] = [a - factor * b for a, b in zip(rows[r], rows[i])]
-    return np.array([[float(a / rows[i][i]) for a in rows[i][n:]] for i in range(n)])
-
-
-def _dense_coefficients(weights, y0, y1, ks, dt, c):
-    """Coefficients (lowest power first) of component `c` of the dense output."""
-    coeffs = []
-    for row in weights:
-        stage = sum(w * ks[j][c] for j, w in enumerate(row[2:]) if w != 0)
-        term = sum(w * v for w, v in ((row[0], y0[c]), (row[1], y1[c])) if w != 0)
-        coeffs.append(term + dt * stage)
-    return coeffs
-
-
-def _horner(coeffs, s):
-    value = coeffs[-1]
-    for a in coeffs[-2::-1]:
-        value = value * s + a
-    return value
 
 
 class _Step(NamedTuple):

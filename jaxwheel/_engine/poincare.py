@@ -9,13 +9,8 @@ the section coordinates $z = (y, \psi, \dot\psi)$.
 import jax.numpy as jnp
 
 from .._misc.custom_types import Array, ArrayLike, Float, Scalar
-from .integrate import (
-    _Options,
-    AbstractSection,
-    EventDrivenSolver,
-    run_lanes,
-    SystemSection,
-)
+from .integrate import _Options, run_lanes
+from .sections import AbstractSection, SystemSection
 from .simulate import (
     _check_positive_int,
     _check_state,
@@ -27,6 +22,7 @@ from .simulate import (
     maybe_throw,
 )
 from .solution import RESULTS, Section
+from .solver import EventDrivenSolver
 from .system import check_params_first, Parameters
 
 

@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._misc.custom_types import ArrayLike, Float
-from .integrate import _Options, EventDrivenSolver, run_lanes
+from .integrate import _Options, run_lanes
 from .solution import RESULTS, Stats, Trajectory
+from .solver import EventDrivenSolver
 from .system import AbstractFilippovSystem, as_system, Parameters
 
 

@@ -313,3 +313,39 @@ def check_params_first(name: str, params, state, state_name: str):
 def is_parameters(obj) -> bool:
     """Whether `obj` is a system or parameters registered with `as_system`."""
     return as_system.dispatch(type(obj)) is not as_system.dispatch(object)
+
+
+def initial_mode(params: Parameters, x0):
+    r"""Mode of the wheelset at the start: $\operatorname{sign}(\dot y)$ off
+    $\Sigma$; on $\Sigma$ stick if $|R| < F_s$, else $\operatorname{sign}(-R)$.
+
+    $$s_0 = \begin{cases} \operatorname{sign}\dot y & \dot y \ne 0,\\
+      0 & \dot y = 0,\ |R| < F_s,\\
+      \operatorname{sign}(-R) & \dot y = 0,\ |R| \ge F_s,\end{cases}\qquad
+      R = 2F_y + 2K_s y$$
+
+    This is the mode [`jaxwheel.simulate`][] and the other solvers start in.
+
+    **Arguments:**
+
+    - `params`: a [`jaxwheel.WheelsetParams`][] (leaves broadcast against `x0`'s
+        batch shape), or any [`jaxwheel.AbstractFilippovSystem`][].
+    - `x0`: state(s) `[y, ydot, psi, psidot]`, shape `(*batch, 4)`.
+
+    **Returns:** the mode, an int32 array (the batch shape of `x0` broadcast with the
+    parameters'): +1 ($\dot y > 0$), -1 ($\dot y < 0$) or 0 (stick).
+
+    **Example:**
+
+    ```python
+    p = jw.WheelsetParams(speed=50.0)
+    jw.initial_mode(p, [0.0, 0.1, 0.0, 0.0])  # 1: off Sigma, ydot > 0
+    jw.initial_mode(p, [0.0, 0.0, 0.0, 0.0])  # 0: R = 0 < F_s, stuck
+    jw.initial_mode(p, [0.01, 0.0, 0.0, 0.0])  # -1: R = 2 K_s y = 2e4 N > F_s
+    ```
+    """
+    check_params_first("initial_mode", params, x0, "x0")
+    x0 = jnp.asarray(x0)
+    return start_mode(
+        as_system(params, check=False), tuple(x0[..., i] for i in range(4))
+    )

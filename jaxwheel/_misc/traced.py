@@ -18,6 +18,11 @@ def traced_float(value):
     return jnp.asarray(value, dtype=jnp.result_type(float))
 
 
+def traced_int(value):
+    """`value` as an int32 array (a no-op for a traced value)."""
+    return jnp.asarray(value, dtype=jnp.int32)
+
+
 def traced_numbers(tree):
     """Every Python float leaf of `tree` (not a bool, not an int) as a float array."""
     return jtu.tree_map(

@@ -7,7 +7,8 @@ import numpy as np
 
 from .._continuation.lens import _speed, as_lens, Where
 from .._continuation.types import bifurcation_name, SpecialPoint
-from .cycle_continuation import _Continuer, CycleContinuation, CycleSpecialPoint
+from .cycle_continuation import _Continuer
+from .cycle_types import CycleContinuation, CycleSpecialPoint
 from .orbit import _half_jacobian, _mirror, _orbit, _symmetric_tolerance, PeriodicOrbit
 from .shooting import _Z
 

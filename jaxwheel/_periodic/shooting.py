@@ -39,9 +39,11 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from .._engine.integrate import _Options, EventDrivenSolver, run_lanes, SystemSection
+from .._engine.integrate import _Options, run_lanes
 from .._engine.poincare import section_state
+from .._engine.sections import SystemSection
 from .._engine.simulate import broadcast_inputs
+from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem, as_system, start_mode
 from .._misc.custom_types import Array, Bool, Float, Int
 from .._misc.repr import pretty_repr

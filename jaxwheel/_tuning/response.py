@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._engine.integrate import _Options, EventDrivenSolver, run_lanes
+from .._engine.integrate import _Options, run_lanes
 from .._engine.simulate import _check_positive_int, _check_state, _check_tolerances
 from .._engine.solution import RESULTS
+from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem, start_mode
 from .._misc.autodiff import forward_gradient_rule
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int

@@ -109,11 +109,9 @@ def _run_critical(args) -> int:
 def _run_cycles(args) -> int:
     import equinox as eqx
 
-    from .._periodic.cycle_continuation import (
-        bifurcation_name,
-        continue_cycles,
-        CycleContinuation,
-    )
+    from .._continuation.types import bifurcation_name
+    from .._periodic.cycle_continuation import continue_cycles
+    from .._periodic.cycle_types import CycleContinuation
     from .._periodic.orbit import periodic_orbit
     from ._common import CommandError, prepare_output, refuse_sets, save_figure
 

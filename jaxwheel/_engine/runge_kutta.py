@@ -1,0 +1,133 @@
+"""One explicit Runge-Kutta step with a diffrax tableau, its starting step and its
+dense output as a polynomial in the step's normalised time."""
+
+import functools
+from fractions import Fraction
+
+import jax
+import jax.lax as lax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _rms(xs):
+    return jnp.sqrt(sum(x * x for x in xs) / len(xs))
+
+
+def _initial_dt(x0, f, order, rtol, atol):
+    """Hairer & Wanner's starting step (Solving ODEs I, sec. II.4)."""
+    f0 = f(x0)
+    scale = tuple(atol + rtol * jnp.abs(c) for c in x0)
+    d0 = _rms([c / s for c, s in zip(x0, scale)])
+    d1 = _rms([c / s for c, s in zip(f0, scale)])
+    h0 = jnp.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
+    f1 = f(tuple(c + h0 * k for c, k in zip(x0, f0)))
+    d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale)]) / h0
+    dm = jnp.maximum(d1, d2)
+    h1 = jnp.where(
+        dm <= 1e-15,
+        jnp.maximum(1e-6, h0 * 1e-3),
+        (0.01 / jnp.where(dm > 0, dm, 1.0)) ** (1.0 / (order + 1)),
+    )
+    return lax.stop_gradient(jnp.minimum(100 * h0, h1))
+
+
+def _rk_step(tableau, f, x, k0, dt):
+    """One explicit Runge-Kutta step with a diffrax Butcher tableau, stages unrolled
+    (zero coefficients skipped). Returns y1, the error estimate, the k-space stages
+    for the tableau's dense interpolation, and f(y1) when the tableau is FSAL."""
+    ks = [k0]
+    for row in tableau.a_lower:
+        xi = tuple(
+            x[c] + dt * sum(float(a) * ks[j][c] for j, a in enumerate(row) if a != 0)
+            for c in range(len(x))
+        )
+        ks.append(f(xi))
+
+    def combine(weights):
+        return tuple(
+            dt * sum(float(w) * ks[j][c] for j, w in enumerate(weights) if w != 0)
+            for c in range(len(x))
+        )
+
+    increment = combine(tableau.b_sol)
+    y1 = tuple(x[c] + increment[c] for c in range(len(x)))
+    y_error = combine(tableau.b_error)
+    f1 = ks[-1] if tableau.fsal else f(y1)
+    return y1, y_error, ks, f1
+
+
+@functools.cache
+def _dense_weights(interpolation_cls, num_stages: int) -> tuple:
+    r"""The solver's dense output as a polynomial in the step's normalised time.
+
+    A diffrax Runge-Kutta interpolant on $[0, 1]$ is linear in
+    $v = (y_0, y_1, h k_1, \dots, h k_m)$ and polynomial in $s$:
+    $y(s) = \sum_d s^d\, (W v)_d$. $W$ is read off the interpolant itself: sampled
+    at $s = j/32$ for each unit vector $v$, the lowest degree whose interpolant
+    through some of the samples (0 and 1 among them) reproduces all of them. The
+    loop then evaluates the dense output by Horner's rule with constant weights: no
+    stacked stage arrays, no matrix products, all fused with the step.
+
+    **Returns:** $W$ as a tuple of rows (one per power of $s$) of Python floats.
+    """
+    n_in = 2 + num_stages
+    nodes = np.arange(33) / 32
+    with jax.ensure_compile_time_eval():
+
+        def value(v):
+            interp = interpolation_cls(t0=0.0, t1=1.0, y0=v[0], y1=v[1], k=v[2:])
+            return jax.vmap(interp.evaluate)(jnp.asarray(nodes))
+
+        samples = np.asarray(jax.jit(jax.vmap(value, out_axes=1))(jnp.eye(n_in)))
+    scale = np.abs(samples).max()
+    for degree in range(1, 16):
+        # interpolate d + 1 of the samples (0 and 1 among them) in exact rational
+        # arithmetic, so that y(0) = y0 holds exactly; accept the degree if the
+        # polynomial reproduces all 33 samples
+        index = np.unique(np.round(np.linspace(0, 32, degree + 1)).astype(int))
+        weights = _solve_rational(nodes[index], samples[index])
+        powers = nodes[:, None] ** np.arange(degree + 1)
+        if np.abs(powers @ weights - samples).max() <= 1e-13 * scale:
+            break
+    else:
+        raise NotImplementedError(
+            f"{interpolation_cls.__name__} is not a polynomial of degree < 16 in time."
+        )
+    return tuple(tuple(float(w) for w in row) for row in weights)
+
+
+def _solve_rational(nodes, values):
+    """Coefficients (lowest power first) of the polynomials through `values` (one
+    column each) at `nodes`, by Gaussian elimination in exact fractions."""
+    nodes = [Fraction(float(t)) for t in nodes]
+    n = len(nodes)
+    rows = [
+        [t**j for j in range(n)] + [Fraction(float(v)) for v in vals]
+        for t, vals in zip(nodes, values)
+    ]
+    for i in range(n):
+        pivot = next(r for r in range(i, n) if rows[r][i] != 0)
+        rows[i], rows[pivot] = rows[pivot], rows[i]
+        for r in range(n):
+            if r != i and rows[r][i] != 0:
+                factor = rows[r][i] / rows[i][i]
+                rows[r] = [a - factor * b for a, b in zip(rows[r], rows[i])]
+    return np.array([[float(a / rows[i][i]) for a in rows[i][n:]] for i in range(n)])
+
+
+def _dense_coefficients(weights, y0, y1, ks, dt, c):
+    """Coefficients (lowest power first) of component `c` of the dense output."""
+    coeffs = []
+    for row in weights:
+        stage = sum(w * ks[j][c] for j, w in enumerate(row[2:]) if w != 0)
+        term = sum(w * v for w, v in ((row[0], y0[c]), (row[1], y1[c])) if w != 0)
+        coeffs.append(term + dt * stage)
+    return coeffs
+
+
+def _horner(coeffs, s):
+    value = coeffs[-1]
+    for a in coeffs[-2::-1]:
+        value = value * s + a
+    return value
