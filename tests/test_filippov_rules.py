@@ -15,7 +15,6 @@ import jaxwheel as jw
 from jaxwheel._engine.integrate import _Options, run_lanes
 from jaxwheel._engine.solver import EventDrivenSolver
 from jaxwheel._engine.system import filippov_rule
-from jaxwheel._wheelset.coefficients import Coefficients
 
 
 F_S = 1200.0  # the default static friction, the stick bound [N]
@@ -104,9 +103,7 @@ def test_stick_given_with_force_above_the_bound_is_left_at_once():
     # a lane started in stick (mode0 = 0) where |R| >= F_s leaves at once, into
     # sign(-R), instead of holding a stick phase whose exit never comes
     p = jw.WheelsetParams(speed=20.0)
-    system = jw.WheelsetSystem(
-        Coefficients.of(jax.tree_util.tree_map(jnp.atleast_1d, p))
-    )
+    system = jw.WheelsetSystem(jax.tree_util.tree_map(jnp.atleast_1d, p))
     x0 = jnp.array([[0.01, 0.0, 0.0, 0.0]])  # R = 2 K_s y = 2e4 N > F_s
     opts = _Options(
         rtol=1e-8, atol=1e-8, max_steps=100_000, max_events=64, num_saves=0,
@@ -163,7 +160,7 @@ def test_fast_rate_bounds_the_step():
     # the eigenvalues are -460.6, -375.8, 0.57 +- 32.9i (numpy's eig, 1e-2 for the
     # Gelfand estimate's 2^-10 power of the units' mixing)
     p = jw.WheelsetParams(speed=50.0)
-    system = jw.WheelsetSystem(Coefficients.of(p))
+    system = jw.WheelsetSystem(p)
     x = tuple(jnp.asarray(c) for c in (0.01, 0.0, 0.0, 0.0))
     jac = jax.jacfwd(lambda v: jw.mode_field(v, 1.0, p))(jnp.zeros(4))
     exact = np.abs(np.linalg.eigvals(np.asarray(jac))).max()

@@ -195,19 +195,17 @@ def test_section_is_declared_by_the_system():
     # A system that declares the mirrored section gives, from the mirrored start,
     # the mirror image of the default section's points (the symmetry x -> -x maps
     # orbits to orbits): to 1e-9 at 1e-10 tolerances, and 0 for the returns.
-    from jaxwheel._wheelset.coefficients import Coefficients
-
     p = P.replace(speed=56.0)
     x0 = jnp.array([0.006, 0.03, -0.001, 0.2])
     upper = jw.poincare(p, x0, transient=2.0, n_points=12, **TIGHT)
-    lower_system = _LowerHalfSection(Coefficients.of(p))
+    lower_system = _LowerHalfSection(p)
     lower = jw.poincare(lower_system, -x0, transient=2.0, n_points=12, **TIGHT)
     assert int(upper.num_points) == int(lower.num_points) == 12
     np.testing.assert_allclose(lower.points, -upper.points, atol=1e-9)
     np.testing.assert_allclose(lower.return_times, upper.return_times, atol=1e-9)
     # and the default section of the mirrored start is a different set of points
     default = jw.poincare(
-        jw.WheelsetSystem(Coefficients.of(p)), -x0, transient=2.0, n_points=12, **TIGHT
+        jw.WheelsetSystem(p), -x0, transient=2.0, n_points=12, **TIGHT
     )
     assert np.all(np.asarray(default.points)[:, 0] >= 0)
     assert np.all(np.asarray(lower.points)[:, 0] <= 0)

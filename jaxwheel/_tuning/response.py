@@ -33,7 +33,6 @@ from .._misc.autodiff import forward_gradient_rule
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float
-from .._wheelset.coefficients import Coefficients
 from .._wheelset.params import check_params, WheelsetParams
 from .._wheelset.system import WheelsetSystem
 
@@ -124,7 +123,7 @@ def _measure(params, x0, o: _ResponseOptions):
     """One integration: the mean square (differentiable) and, as floats, the
     smallest |yddot| at an arrival on Sigma, the event count and the result code."""
     batched = jax.tree_util.tree_map(lambda a: jnp.reshape(a, (1,)), params)
-    system = _Accumulating(WheelsetSystem(Coefficients.of(batched)), o.quantity)
+    system = _Accumulating(WheelsetSystem(batched), o.quantity)
     dtype = x0.dtype
     x05 = jnp.concatenate([x0, jnp.zeros((1,), dtype)])[None]
     one = lambda v: jnp.full((1,), v, dtype)  # noqa: E731
@@ -149,7 +148,7 @@ def _measure(params, x0, o: _ResponseOptions):
     ms = jnp.where(ok, (q[1] - q[0]) / (o.end - o.start), 0.0)
 
     # arrivals: events entered from a sliding mode; |yddot| there, on that side
-    wheelset = WheelsetSystem(Coefficients.of(jax.lax.stop_gradient(params)))
+    wheelset = WheelsetSystem(jax.lax.stop_gradient(params))
     x4 = tuple(x0[i] for i in range(4))
     previous = jnp.concatenate([start_mode(wheelset, x4)[None], lane.event_modes[:-1]])
     valid = jnp.arange(lane.event_times.shape[0]) < lane.num_events

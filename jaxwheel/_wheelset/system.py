@@ -1,5 +1,6 @@
 r"""The wheelset of docs/model.md as a Filippov system of the engine."""
 
+import equinox as eqx
 import jax.numpy as jnp
 
 from .._engine.system import (
@@ -10,39 +11,38 @@ from .._engine.system import (
     start_mode,
 )
 from .._misc.custom_types import IntScalar, State
-from .coefficients import Coefficients
+from .coefficients import _coefficients, Coefficients
 from .contact import creep_forces_parts
 from .model import lateral_force_parts, mode_field_parts
 from .params import check_params, WheelsetParams
 
 
 class WheelsetSystem(AbstractFilippovSystem):
-    r"""The wheelset of docs/model.md as a Filippov system (built from `Coefficients`).
+    r"""The wheelset of docs/model.md as a Filippov system: `WheelsetSystem(params)`.
 
     The state is $x = (y, \dot y, \psi, \dot\psi)$, the fields are those of
     [`jaxwheel.mode_field`][], $R = 2F_y + 2K_s y$ and $F_s$ the static friction.
     This is what [`jaxwheel.simulate`][] and the other solvers build (one lane per
     parameter set) when given a [`jaxwheel.WheelsetParams`][].
 
-    **Fields:**
+    **Arguments:**
 
-    - `coefficients`: the parameters as the equations of motion use them, a
-        `Coefficients` made by `Coefficients.of(params)` (in
-        `jaxwheel._wheelset.coefficients`, not exported).
+    - `params`: a [`jaxwheel.WheelsetParams`][] (leaves may carry a lane axis). It
+        is kept as the coefficients the equations of motion use (the field
+        `coefficients`, a private type).
 
     **Example:**
 
     ```python
-    from jaxwheel._wheelset.coefficients import Coefficients
     p = jw.WheelsetParams(speed=50.0)
-    system = jw.WheelsetSystem(Coefficients.of(p))
+    system = jw.WheelsetSystem(p)
     x = tuple(jnp.array(c) for c in (0.01, 0.0, 0.0, 0.0))
     system.switching_force(x), system.stick_bound  # R = 2 K_s y = 2e4 N, F_s = 1200 N
     traj = jw.simulate(system, [0.01, 0, 0, 0], 2.0)  # the same run as with p
     ```
     """
 
-    coefficients: Coefficients
+    coefficients: Coefficients = eqx.field(converter=_coefficients)
 
     @property
     def stick_bound(self):
@@ -95,9 +95,9 @@ def sigma_mode(x: State, params: WheelsetParams) -> IntScalar:
     """
     x = jnp.asarray(x)
     on = (x[..., 0], jnp.zeros_like(x[..., 1]), x[..., 2], x[..., 3])
-    return start_mode(WheelsetSystem(Coefficients.of(params)), on)
+    return start_mode(WheelsetSystem(params), on)
 
 
 @as_system.register
 def _(params: WheelsetParams, *, check: bool = True) -> WheelsetSystem:
-    return WheelsetSystem(Coefficients.of(check_params(params) if check else params))
+    return WheelsetSystem(check_params(params) if check else params)
