@@ -107,7 +107,7 @@ def test_stick_given_with_force_above_the_bound_is_left_at_once():
     x0 = jnp.array([[0.01, 0.0, 0.0, 0.0]])  # R = 2 K_s y = 2e4 N > F_s
     opts = _Options(
         rtol=1e-8, atol=1e-8, max_steps=100_000, max_events=64, num_saves=0,
-        record_events=True, num_sections=0, section="none",
+        record_events=True, num_sections=0,
     )  # fmt: skip
     one = lambda v, dtype=float: jnp.full((1,), v, dtype)  # noqa: E731
     lanes = run_lanes(

@@ -120,15 +120,21 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch):
     """The search with the implicit derivative of the speed (module docstring);
     `u_start` and `warm` are not differentiated."""
 
+    # the options' arrays (traced tolerances) enter as an argument, not closed over:
+    # a custom_jvp rule must not capture the tracers of an enclosing jit
+    options, static = eqx.partition(alg, eqx.is_array)
+
     @jax.custom_jvp
-    def fold(p, u_start, warm):
+    def fold(p, u_start, warm, options):
+        alg = eqx.combine(options, static)
         return _float_outputs(_search(p, where, u_start, warm, k, alg))
 
     @fold.defjvp
     def _jvp(primals, tangents):
-        p, u_start, warm = primals
+        p, u_start, warm, options = primals
         dp = tangents[0]
-        out = fold(p, u_start, warm)
+        out = fold(p, u_start, warm, options)
+        alg = eqx.combine(options, static)
         d_speed = _speed_tangent(out, p, dp, where, k, alg.shooting)
         zeros = {
             key: (
@@ -141,7 +147,7 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch):
         zeros["speed"] = d_speed.astype(out["speed"].dtype)
         return out, zeros
 
-    return fold(params, u_start, jnp.asarray(warm))
+    return fold(params, u_start, jnp.asarray(warm), options)
 
 
 @eqx.filter_jit
@@ -173,7 +179,7 @@ def _critical_speed(params, where, start_speed, guess, transient, start, alg, ho
                 solver=alg.shooting.solver,
                 section=None,
                 max_steps=alg.shooting.max_steps,
-                max_events=alg.shooting.max_events,
+                max_events=alg.shooting.max_steps,  # a limit only (no record)
                 throw=False,
                 t0=0.0,
                 check=False,  # critical_speed checked them

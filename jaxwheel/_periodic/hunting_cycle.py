@@ -117,13 +117,18 @@ def _cycle(params, guess, k, sh):
     r"""Newton's solution and its measures, with the implicit derivatives in
     `params` (module docstring); `guess` is not differentiated."""
 
+    # the options' arrays (traced tolerances) enter as an argument, not closed over:
+    # a custom_jvp rule must not capture the tracers of an enclosing jit
+    options, static = eqx.partition(sh, eqx.is_array)
+
     @jax.custom_jvp
-    def cycle(p, guess):
-        return _solve(p, guess, k, sh)
+    def cycle(p, guess, options):
+        return _solve(p, guess, k, eqx.combine(options, static))
 
     @cycle.defjvp
     def _jvp(primals, tangents):
-        (p, guess), (dp, _) = primals, tangents
+        (p, guess, options), (dp, _, _) = primals, tangents
+        sh = eqx.combine(options, static)
         values, info = _solve(p, guess, k, sh)
         z = values[0]
         # three state directions of z, then one per parameter leaf
@@ -148,7 +153,7 @@ def _cycle(params, guess, k, sh):
         zeros = jtu.tree_map(jnp.zeros_like, info)
         return (values, info), ((dz,) + dq, zeros)
 
-    return cycle(params, guess)
+    return cycle(params, guess, options)
 
 
 @eqx.filter_jit
@@ -165,7 +170,7 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
             solver=sh.solver,
             section=None,
             max_steps=sh.max_steps,
-            max_events=sh.max_events,
+            max_events=sh.max_steps,  # a limit only (no record): one per step at most
             throw=False,
             t0=0.0,
             check=False,  # hunting_cycle checked them
