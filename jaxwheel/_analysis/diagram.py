@@ -30,6 +30,7 @@ import numpy as np
 
 from .._continuation.lens import lens_fields, Where
 from .._engine.poincare import _run_section
+from .._engine.sections import SystemSection
 from .._engine.solver import EventDrivenSolver
 from .._misc.custom_types import Float
 from .._misc.traced import traced_numbers
@@ -58,7 +59,7 @@ def _section_run(base, parameter, values, x, run: _Run):
         rtol=run.rtol,
         atol=run.atol,
         solver=run.solver,
-        section=None,
+        section=SystemSection(),
         max_steps=run.max_steps,
         max_events=run.max_events,
         throw=False,

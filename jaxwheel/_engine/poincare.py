@@ -103,8 +103,6 @@ def _run_section(
     if check:
         x0 = _check_state(x0, throw=throw)
     batch, n, system, flat_x0, per_lane = broadcast_inputs(params, x0, check=check)
-    if section is None:  # the library's own calls: the system's section
-        section = SystemSection()
     if not isinstance(section, AbstractSection):
         raise TypeError(
             "section must be a jw.SystemSection or a jw.GeneralSection, got "
@@ -280,7 +278,7 @@ def return_map(
         rtol=rtol,
         atol=atol,
         solver=solver,
-        section=None,
+        section=SystemSection(),
         max_steps=max_steps,
         max_events=10 * max_steps,
         throw=throw,

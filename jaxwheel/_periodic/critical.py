@@ -50,6 +50,7 @@ from jaxtyping import ArrayLike, Float
 
 from .._continuation.lens import as_lens, lens_fields, Where
 from .._engine.poincare import _run_section, section_state
+from .._engine.sections import SystemSection
 from .._engine.system import AbstractFilippovSystem
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from .._misc.traced import as_float_leaves, traced_numbers
@@ -177,7 +178,7 @@ def _critical_speed(params, where, start_speed, guess, transient, start, alg, ho
                 rtol=1e-8,
                 atol=1e-8,
                 solver=alg.shooting.solver,
-                section=None,
+                section=SystemSection(),
                 max_steps=alg.shooting.max_steps,
                 max_events=alg.shooting.max_steps,  # a limit only (no record)
                 throw=False,

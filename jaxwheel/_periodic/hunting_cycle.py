@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Complex
 
 from .._engine.poincare import _run_section
+from .._engine.sections import SystemSection
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
@@ -168,7 +169,7 @@ def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
             rtol=1e-8,
             atol=1e-8,
             solver=sh.solver,
-            section=None,
+            section=SystemSection(),
             max_steps=sh.max_steps,
             max_events=sh.max_steps,  # a limit only (no record): one per step at most
             throw=False,

@@ -61,7 +61,7 @@ from jaxtyping import Array, ArrayLike, Bool, Complex, Float, Int
 from .._continuation.lens import _speed
 from .._continuation.types import bifurcation_name as bifurcation_name
 from .._engine.poincare import section_state
-from .._engine.system import AbstractFilippovSystem
+from .._engine.system import AbstractFilippovSystem, as_system
 from .._misc.repr import pretty_repr
 from .._misc.traced import as_float_leaves, traced_numbers
 from .._misc.user_warning import warn_user
@@ -75,7 +75,6 @@ from .shooting import (
     run_lane,  # noqa: F401 (re-exported for the older import path)
     Shooting,
     ShootingResult,
-    system_of as _system,
 )
 
 
@@ -247,7 +246,7 @@ def _events(ev: _MapEval, params):
         len(run.event_times),
         run.mode0,
         ev.period,
-        _system(params),
+        as_system(params, check=False),
     )
 
 
@@ -366,7 +365,9 @@ def _orbit(
         ana = _Analysis(ev, params, alg)
     x_tau, tau, m, ok = _monodromy(ev, params, dparams, alg)
     eig, vec = np.linalg.eig(m)
-    f = _system(params).field(tuple(jnp.asarray(x_tau)), float(np.sign(x_tau[1])))
+    f = as_system(params, check=False).field(
+        tuple(jnp.asarray(x_tau)), float(np.sign(x_tau[1]))
+    )
     f = np.asarray(jnp.stack(f))
     align = np.abs(vec.conj().T @ f) / (np.linalg.norm(f) * np.linalg.norm(vec, axis=0))
     trivial = eig[int(np.argmax(align))]

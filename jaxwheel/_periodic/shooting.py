@@ -44,7 +44,7 @@ from .._engine.poincare import section_state
 from .._engine.sections import SystemSection
 from .._engine.simulate import broadcast_inputs
 from .._engine.solver import EventDrivenSolver
-from .._engine.system import AbstractFilippovSystem, as_system, start_mode
+from .._engine.system import as_system, start_mode
 from .._misc.custom_types import Array, Bool, Float, Int
 from .._misc.repr import pretty_repr
 
@@ -142,12 +142,6 @@ class Shooting(eqx.Module):
         return self.newton_atol + self.newton_rtol * np.abs(z)
 
 
-def system_of(params) -> AbstractFilippovSystem:
-    """The Filippov system of `params` (a wheelset's, or `params` itself), without
-    the runtime checks (the entries checked)."""
-    return as_system(params, check=False)
-
-
 def run_lane(x0, params, t_end, transient, num_target, solver, opts):
     """One lane of the integrator from the state `x0` at t = 0 (mode by the
     Filippov rules), stopping at `t_end` or after `num_target` section points
@@ -236,7 +230,7 @@ def _kernel(x0, params, dparams, t_end, transient, num_target, solver, opts):
     primal, tangents, aux = jax.vmap(tangent, out_axes=(None, 0, None))(dx0, dps)
     x, t, points, times, ev_x, ev_t = primal
     mode, result, count, num_events, kinds, modes = aux
-    system = system_of(params)
+    system = as_system(params, check=False)
     force = system.switching_force(_parts(jnp.where(jnp.isfinite(ev_x), ev_x, 0.0)))
     return _RunOutput(
         x=x,
@@ -361,7 +355,7 @@ def measure(z, params, k: int, sh: Shooting, live=True):
     residual = points[k - 1][_Z] - z
     amplitude = jnp.max(points[:, 0])
 
-    system = system_of(params)
+    system = as_system(params, check=False)
     mode0 = start_mode(system, tuple(x0[i] for i in range(4)))
     ev = period_events(
         lane.event_times,
