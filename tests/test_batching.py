@@ -116,3 +116,32 @@ def test_vmap_reports_failures_per_lane(jit):
     codes = np.asarray(fun(steps))
     assert codes[0] == jw.RESULTS.max_steps_reached._value
     assert codes[1] == jw.RESULTS.successful._value
+
+
+def test_padded_batch_is_the_unpadded_lanes():
+    # a batch of a multiple of 256 lanes runs with 8 more (copies of lane 0) so that
+    # its arrays do not share cache sets (`_engine/integrate.py: _lane_padding`); the
+    # lanes are independent, so the 256-lane result must be the two 128-lane
+    # batches' (which are not padded) bit for bit, and the copies must not show
+    from jaxwheel._engine.integrate import _lane_padding
+
+    assert (_lane_padding(256), _lane_padding(128), _lane_padding(255)) == (8, 0, 0)
+    speeds = jnp.linspace(50.0, 60.0, 256)
+    x0 = jnp.zeros((256, 4)).at[:, 0].set(jnp.linspace(0.005, 0.01, 256))
+    opts = dict(transient=0.0, n_points=3, t_max=3.0)
+
+    def points(lanes):
+        return jw.poincare(P.replace(speed=speeds[lanes]), x0[lanes], **opts)
+
+    whole = points(slice(None))
+    halves = [points(slice(0, 128)), points(slice(128, 256))]
+    assert whole.points.shape == (256, 3, 4)
+    for field in ("points", "times", "num_points", "x_final", "t_final"):
+        np.testing.assert_array_equal(
+            getattr(whole, field),
+            np.concatenate([getattr(h, field) for h in halves]),
+        )
+    np.testing.assert_array_equal(
+        whole.stats.num_steps,
+        np.concatenate([h.stats.num_steps for h in halves]),
+    )

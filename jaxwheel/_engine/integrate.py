@@ -598,6 +598,14 @@ def _run_lanes(
     """Run a batch of lanes (the leading axis of every argument but `save_ts`,
     `section`, `alg`, `opts`, and of `system` if `system_per_lane`) to completion.
     `mode0 == CHOOSE_MODE` means "choose by the Filippov rules"."""
+    num_lanes = x0.shape[0]
+    pad = _lane_padding(num_lanes)
+    if pad:
+        x0, t0, t_end, mode0, dt0, transient, num_target = _pad_lanes(
+            (x0, t0, t_end, mode0, dt0, transient, num_target), pad
+        )
+        if system_per_lane:
+            system = _pad_lanes(system, pad)
     s_axis = 0 if system_per_lane else None
     system = (
         jax.vmap(lambda s: s._prepared())(system)
@@ -635,4 +643,34 @@ def _run_lanes(
         )
 
     final = lax.while_loop(cond, body, init)
-    return eqx.tree_at(lambda lane: lane.x, final, jnp.stack(final.x, axis=-1))
+    final = eqx.tree_at(lambda lane: lane.x, final, jnp.stack(final.x, axis=-1))
+    if pad:
+        final = jax.tree.map(lambda leaf: leaf[:num_lanes], final)
+    return final
+
+
+def _lane_padding(num_lanes: int) -> int:
+    """Lanes to add to a batch of `num_lanes` so that the loop's per-lane arrays are
+    not a multiple of 2 kB long.
+
+    XLA places the loop's temporaries back to back in one buffer. With $n$ a
+    multiple of 256, every `f64[n]` array is a multiple of 2 kB, so a fusion's 20-30
+    operands start at one or two offsets modulo 4 kB, the L1 cache's way size: they
+    compete for the same cache sets and the field's fusions ran 2x slower (512
+    lanes inside `jax.jit`: 1.6x per step). Eight more lanes (one cache line per
+    array) spread the offsets over all sets; the added lanes repeat lane 0, so
+    they end with it and never lengthen the loop, and are cut off again.
+    """
+    return 8 if num_lanes >= 256 and num_lanes % 256 == 0 else 0
+
+
+def _pad_lanes(tree, pad: int):
+    """Every array leaf of `tree` with its first lane repeated `pad` times at the
+    end of its leading (lane) axis."""
+
+    def extend(leaf):
+        return jnp.concatenate(
+            [leaf, jnp.broadcast_to(leaf[:1], (pad, *leaf.shape[1:]))], axis=0
+        )
+
+    return jax.tree.map(lambda leaf: extend(leaf) if eqx.is_array(leaf) else leaf, tree)
