@@ -147,6 +147,28 @@ def test_failed_cycle_says_so_without_nan():
     assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
 
 
+def test_objective_is_nan_where_its_solve_fails():
+    # a failed solve must not read as a value: the cycle measure at 40 m/s (no
+    # cycle, above) and the Hopf speed searched where there is none (V_H = 44.38 m/s,
+    # docs/model.md) are NaN; `evaluate` keeps a finite number for `tune`, flagged
+    # not differentiable, and the gradient stays finite
+    p = jw.WheelsetParams(speed=40.0)
+    for objective in (
+        jw.CycleMeasure("amplitude", guess=GUESS50),
+        jw.HopfSpeed(search=(10.0, 20.0)),
+    ):
+        assert np.isnan(float(objective(p)))
+        value, ok = objective.evaluate(p)
+        assert np.isfinite(float(value)) and not bool(ok)
+        g = jax.grad(objective)(p)
+        assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
+    # where the solve succeeds, the value is evaluate's (the closed-form check of
+    # the Hopf speed is tests/test_hopf.py's)
+    hopf = jw.HopfSpeed(search=(10.0, 200.0))
+    assert float(hopf(p)) == float(hopf.evaluate(p)[0])
+    assert abs(float(hopf(p)) - 44.3788) < 1e-4
+
+
 RMS_WINDOW = (1.0, 3.0)  # one window: it is static, so every test shares a compile
 
 

@@ -40,7 +40,10 @@ class AbstractObjective(eqx.Module):
     `objective(params)` returns $J$, differentiable with `jax.grad` and
     `jax.jacfwd`; `objective.evaluate(params)` returns `(value, differentiable)`,
     where `differentiable` is False where the derivative does not exist (a fold of the
-    cycle, a crossing-sliding or grazing event, a failed solve). A subclass sets the
+    cycle, a crossing-sliding or grazing event, a failed solve). The built-in
+    objectives' `objective(params)` is NaN where their solve failed (a search, a
+    Newton iteration, an integration), never a number that reads as a value; a
+    value at a fold or a grazing event is returned as it is. A subclass sets the
     class variables `name` and `unit` and implements `evaluate`, which must run under
     `jax.jit` and `jax.vmap` (as every built-in objective does).
 
@@ -79,13 +82,37 @@ class AbstractObjective(eqx.Module):
         return self.evaluate(params)[0]
 
 
-class HopfSpeed(AbstractObjective):
+class _SolvedObjective(AbstractObjective):
+    """An objective found by a solve that can fail (a search, a Newton iteration,
+    an integration): `objective(params)` is NaN where it failed, so that a failure
+    never reads as a value (0 m/s, the last Newton iterate); `evaluate` keeps the
+    number it gives `tune` and flags the failure as not differentiable. A value at
+    a fold or a grazing event is a value: only a failed solve is NaN."""
+
+    @abc.abstractmethod
+    def _solve(
+        self, params: WheelsetParams
+    ) -> tuple[Float[Array, ""], Bool[Array, ""], Bool[Array, ""]]:
+        """`(value, differentiable, found)`: `found` is False where the solve
+        failed."""
+
+    def evaluate(self, params):
+        value, differentiable, found = self._solve(params)
+        return value, differentiable & found
+
+    def __call__(self, params: WheelsetParams) -> Float[Array, ""]:
+        value, _, found = self._solve(params)
+        return jnp.where(found, value, jnp.nan)
+
+
+class HopfSpeed(_SolvedObjective):
     r"""The nonsmooth Hopf speed $V_H$, $B(V_H) = 0$ ([`jaxwheel.boundary_hopf`][]),
     differentiable by the implicit function theorem
 
     $$\frac{\partial V_H}{\partial p} = -\frac{B_p}{B_V}.$$
 
-    `params.speed` is ignored. Name `"hopf"`, unit m/s, `jit`-able.
+    `params.speed` is ignored. Name `"hopf"`, unit m/s, `jit`-able; NaN where no
+    Hopf point is found in `search`.
 
     **Arguments:**
 
@@ -104,11 +131,10 @@ class HopfSpeed(AbstractObjective):
     name: ClassVar[str] = "hopf"
     unit: ClassVar[str] = "m/s"
 
-    def evaluate(self, params):
+    def _solve(self, params):
         result = boundary_hopf(params, search=self.search, throw=False)
         ok = result.result == RESULTS.successful
-        value = jnp.where(ok, result.parameter, 0.0)
-        return value, ok
+        return jnp.where(ok, result.parameter, 0.0), ok, ok
 
 
 def _put_params(system, params):
@@ -116,7 +142,7 @@ def _put_params(system, params):
     return eqx.tree_at(lambda s: s.params, system, params)
 
 
-class NonlinearCriticalSpeed(AbstractObjective):
+class NonlinearCriticalSpeed(_SolvedObjective):
     r"""The nonlinear critical speed $V^*$: the fold of the hunting-cycle branch
     ([`jaxwheel.critical_speed`][]), differentiable through the fold's defining
     system, in JAX (`jit`, `vmap`, `grad`); each evaluation continues the cycle
@@ -168,7 +194,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
                     "NonlinearCriticalSpeed of a system needs start or start_speed."
                 )
 
-    def evaluate(self, params):
+    def _solve(self, params):
         if self.system is None:
             target, guess = params, self.guess or (0.01, 0.0, 0.0, 0.0)
         else:
@@ -182,12 +208,7 @@ class NonlinearCriticalSpeed(AbstractObjective):
             hopf=False,
         )
         ok = cs.result == RESULTS.successful
-        return jnp.where(ok, cs.speed, 0.0), ok
-
-    def __call__(self, params: WheelsetParams) -> Float[Array, ""]:
-        # a failed search read 0 m/s (notebook 08's grid plotted one at V* = 0)
-        value, ok = self.evaluate(params)
-        return jnp.where(ok, value, jnp.nan)
+        return jnp.where(ok, cs.speed, 0.0), ok, ok
 
 
 _COMFORT_UNITS = {
@@ -199,7 +220,7 @@ _COMFORT_UNITS = {
 ComfortQuantity = Literal["sperling", "weighted_rms", "rms", "stick_fraction"]
 
 
-class ComfortMeasure(AbstractObjective):
+class ComfortMeasure(_SolvedObjective):
     r"""Ride comfort of a vehicle on its (fixed) track at `speed` (default
     `params.speed`), by [`jaxwheel.vehicle_comfort`][] with the evaluated
     parameters put in `vehicle.params`: the quantity `quantity` of the car body's
@@ -213,8 +234,8 @@ class ComfortMeasure(AbstractObjective):
     - `"stick_fraction"` [1]: the fraction of the record the damper sticks.
 
     Not differentiable where the damper's event sequence changes with the
-    parameters (an event grazes); `evaluate` reports a failed run (e.g. an event
-    record too short: raise `max_events`) as not differentiable.
+    parameters (an event grazes); a failed run (e.g. an event record too short:
+    raise `max_events`) is NaN, and `evaluate` reports it as not differentiable.
 
     **Arguments:**
 
@@ -263,7 +284,7 @@ class ComfortMeasure(AbstractObjective):
     def unit(self) -> str:  # pyright: ignore[reportIncompatibleVariableOverride]
         return _COMFORT_UNITS[self.quantity]
 
-    def evaluate(self, params):
+    def _solve(self, params):
         if self.speed is not None:
             params = params.replace(speed=self.speed)
         ride = vehicle_comfort(
@@ -280,18 +301,20 @@ class ComfortMeasure(AbstractObjective):
             value = ride.stick_fraction
         else:
             value = getattr(ride.comfort, self.quantity)
-        return value, ride.result == RESULTS.successful
+        ok = ride.result == RESULTS.successful
+        return value, ok, ok
 
 
 _CYCLE_UNITS = {"amplitude": "m", "period": "s", "stick_time": "s"}
 CycleQuantity = Literal["amplitude", "period", "stick_time"]
 
 
-class CycleMeasure(AbstractObjective):
+class CycleMeasure(_SolvedObjective):
     r"""A measure of the hunting cycle at `speed` (default `params.speed`), by
     shooting from `guess` (a section point, or a state simulated for `transient`
     seconds: [`jaxwheel.hunting_cycle`][]): the [`jaxwheel.HuntingCycle`][] field
-    `quantity`, `jit`-able. Its `name` is `quantity`.
+    `quantity`, `jit`-able; NaN where Newton does not converge. Its `name` is
+    `quantity`.
 
     - `"amplitude"` [m]: the largest $y$ at the section,
         $J = \max_{i < k} y_i$ with $P^k(z^*) = z^*$;
@@ -339,7 +362,7 @@ class CycleMeasure(AbstractObjective):
     def unit(self) -> str:  # pyright: ignore[reportIncompatibleVariableOverride]
         return _CYCLE_UNITS[self.quantity]
 
-    def evaluate(self, params):
+    def _solve(self, params):
         if self.speed is not None:
             params = params.replace(speed=self.speed)
         c = hunting_cycle(
@@ -349,13 +372,14 @@ class CycleMeasure(AbstractObjective):
             k=self.k,
             shooting=self.shooting,
         )
-        return getattr(c, self.quantity), c.differentiable
+        return getattr(c, self.quantity), c.differentiable, c.converged
 
 
-class RMSResponse(AbstractObjective):
+class RMSResponse(_SolvedObjective):
     r"""RMS of `quantity` over `window` of the motion from `x0` at `speed` (default
     `params.speed`) ([`jaxwheel.rms_response`][]): ride comfort with the default
-    lateral acceleration [m/s^2]. Name `"rms"`, `jit`-able.
+    lateral acceleration [m/s^2]. Name `"rms"`, `jit`-able; NaN where the
+    integration fails.
 
     $$J = \sqrt{\frac{1}{t_b - t_a}\int_{t_a}^{t_b} q(x(t))^2\,\mathrm{d}t}$$
 
@@ -385,7 +409,7 @@ class RMSResponse(AbstractObjective):
     name: ClassVar[str] = "rms"
     unit: ClassVar[str] = "quantity"
 
-    def evaluate(self, params):
+    def _solve(self, params):
         if self.speed is not None:
             params = params.replace(speed=self.speed)
         r = rms_response(
@@ -396,7 +420,7 @@ class RMSResponse(AbstractObjective):
             rtol=self.rtol,
             atol=self.atol,
         )
-        return r.rms, r.differentiable
+        return r.rms, r.differentiable, r.result == RESULTS.successful
 
 
 _BY_NAME = {
