@@ -132,3 +132,84 @@ def test_bad_input_names_the_parameter():
         jw.pareto_front(Distance(), Margin(), p, ["spring_stiffness"], [np.nan])
     with pytest.raises(TypeError, match="constraint"):
         jw.pareto_front(Distance(), lambda q: q.mass, p, ["spring_stiffness"], [1.0])
+
+
+def test_tune_restores_an_infeasible_end_onto_the_constraint():
+    # one step of the augmented Lagrangian from the defaults ends with g = x + 0.1 y
+    # below its bound 1.1; tune moves that end onto the constraint by the least
+    # change of the scaled parameters (jaxwheel._tuning.restore). For a linear g one
+    # Gauss-Newton step is exact: the step is along the scaled gradient, i.e. in
+    # parameter space along (s_K^2 / 1e6, 0.1 s_F^2 / 1000) with s the scales (the
+    # start's values, no bounds given), and g lands tol/2 = 5e-7 (scaled by the
+    # bound: 5.5e-7) inside
+    p0 = jw.WheelsetParams()
+    con = jw.Constraint(Margin(), lower=1.1)
+    with pytest.warns(UserWarning, match="restored to the constraints"):
+        res = jw.tune(
+            Distance(),
+            p0,
+            ["spring_stiffness", "kinetic_friction"],
+            constraints=[con],
+            max_steps=1,
+            progress=False,
+        )
+    end = np.asarray(res.history_points[0, -1])  # where the solve stopped
+    margin = lambda z: z[0] / 1e6 + 0.1 * z[1] / 1000.0  # noqa: E731
+    assert margin(end) < 1.1 - 1e-3  # infeasible: the test means something
+    assert bool(res.restored[0]) and not bool(res.converged[0])
+    assert "restored to the constraints in 1 evaluations" in res.reason[0]
+    got = np.asarray(res.optimum)
+    assert margin(got) == pytest.approx(1.1 + 5.5e-7, abs=1e-12)
+    assert float(res.constraint_values[0]) == pytest.approx(margin(got), abs=1e-14)
+    s = np.array([p0.spring_stiffness, p0.kinetic_friction])
+    direction = np.array([s[0] ** 2 / 1e6, 0.1 * s[1] ** 2 / 1000.0])
+    step = got - end
+    cos = step @ direction / (np.linalg.norm(step) * np.linalg.norm(direction))
+    assert cos == pytest.approx(1.0, abs=1e-12)
+    # the value reported is the objective there
+    assert float(res.value) == pytest.approx(
+        (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
+    )
+    assert res.as_dict()["restored"] is True
+
+
+class FailingMargin(jw.AbstractObjective):
+    # g = x + 0.1 y, whose evaluation fails (NaN, not differentiable) for y > 1.01
+    name = "margin"
+    unit = "1"
+
+    def evaluate(self, params):
+        x = params.spring_stiffness / 1e6
+        y = params.kinetic_friction / 1000.0
+        fails = y > 1.01
+        return jnp.where(fails, jnp.nan, x + 0.1 * y), ~fails
+
+
+def test_restoration_that_cannot_reach_the_constraint_says_so():
+    # as above (the solve ends at x = 0.75, y = 1), but g cannot be evaluated
+    # beyond y = 1.01, and the correction moves y by 0.1 per unit of x: the bound
+    # needs x + 0.1 y to grow by 0.35, y by 0.035. The full Gauss-Newton step lands
+    # where the evaluation fails, the shorter ones stop short. The start is
+    # reported unrestored, where its solve stopped, with the values evaluated there
+    # (not the failed trial's zeros)
+    p0 = jw.WheelsetParams()
+    con = jw.Constraint(FailingMargin(), lower=1.1)
+    with pytest.warns(UserWarning, match="restoring feasibility failed"):
+        res = jw.tune(
+            Distance(),
+            p0,
+            ["spring_stiffness", "kinetic_friction"],
+            constraints=[con],
+            max_steps=1,
+            progress=False,
+        )
+    assert not bool(res.restored[0]) and not bool(res.converged[0])
+    got = np.asarray(res.optimum)
+    np.testing.assert_array_equal(got, np.asarray(res.history_points[0, -1]))
+    g = got[0] / 1e6 + 0.1 * got[1] / 1000.0
+    assert "restoring feasibility failed" in res.reason[0]
+    assert float(res.constraint_values[0]) == pytest.approx(g, abs=1e-14)
+    assert g < 1.1
+    assert float(res.value) == pytest.approx(
+        (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
+    )

@@ -43,6 +43,9 @@ class ParetoFront(eqx.Module):
         constraint is not active).
     - `active`: whether the constraint is on its bound at the optimum.
     - `converged`: whether each solve met its KKT test.
+    - `restored`: whether each solve stopped with the constraint violated and its
+        point was moved onto it ([`jaxwheel.TuneResult`][]'s `restored`): the
+        point meets its target and is not claimed optimal.
     - `free`, `objective`, `constraint` (names), `maximize`, `at_least` (static).
     - `results`: the [`jaxwheel.TuneResult`][] of each target.
     """
@@ -54,6 +57,7 @@ class ParetoFront(eqx.Module):
     multipliers: Float[Array, " k"]
     active: Bool[Array, " k"]
     converged: Bool[Array, " k"]
+    restored: Bool[Array, " k"]
     free: tuple[str, ...] = eqx.field(static=True)
     objective: str = eqx.field(static=True)
     constraint: str = eqx.field(static=True)
@@ -84,7 +88,7 @@ class ParetoFront(eqx.Module):
     def as_dict(self) -> dict:
         """A JSON-ready summary: `{"objective", "constraint", "maximize", "at_least",
         "free", "points": [{"target", "value", "constraint_value", "multiplier",
-        "active", "converged", "optimum": {FIELD: float}}]}`."""
+        "active", "converged", "restored", "optimum": {FIELD: float}}]}`."""
         points = []
         for k in range(len(self.targets)):
             points.append(
@@ -95,6 +99,7 @@ class ParetoFront(eqx.Module):
                     "multiplier": float(self.multipliers[k]),
                     "active": bool(self.active[k]),
                     "converged": bool(self.converged[k]),
+                    "restored": bool(self.restored[k]),
                     "optimum": {
                         n: float(v)
                         for n, v in zip(self.free, np.asarray(self.optima[k]))
@@ -154,7 +159,8 @@ def pareto_front(
 
     **Returns:** a [`jaxwheel.ParetoFront`][]. A solve that did not converge is
     reported (`converged`) and warned about by `tune`; the next one still starts
-    from its point.
+    from where it ended. One that ended with the constraint violated is reported at
+    its point moved onto the constraint (`restored`).
 
     **Example:**
 
@@ -207,7 +213,11 @@ def pareto_front(
             progress=progress,
         )
         results.append(res)
-        start = res.params
+        # the next solve starts where this one ended, before any restoration of
+        # feasibility: the solves stay the same whether a point is restored or not
+        b = int(res.best_start)
+        end = np.asarray(res.history_points[b])[-1]
+        start = res.params.replace(**dict(zip(res.free, (float(v) for v in end))))
         if scale is None:
             # one size for every solve: the objective at the given start (a later
             # start may sit where it nearly vanishes)
@@ -222,6 +232,7 @@ def pareto_front(
         multipliers=jnp.stack([r.constraint_multipliers[0] for r in results]),
         active=jnp.stack([r.constraint_active[0] for r in results]),
         converged=jnp.asarray([bool(r.converged[b]) for r, b in zip(results, best)]),
+        restored=jnp.asarray([bool(r.restored[b]) for r, b in zip(results, best)]),
         free=results[0].free,
         objective=objective.name,
         constraint=constraint.name,

@@ -47,6 +47,7 @@ from .._misc.custom_types import Float
 from .._wheelset.params import check_params, WheelsetParams
 from . import optimize as opt
 from .objectives import AbstractObjective
+from .restore import restore
 from .tune_problem import (
     _check_where,
     _init_batch,
@@ -123,11 +124,14 @@ def tune(
         objective's size at the start, per unit of the scaled parameters); `ctol`:
         the scaled constraint violation; `target_rtol`: a target solve's tolerance,
         relative to `max(|target|, 1)`.
-    - `max_steps`: quasi-Newton steps at most (each with a line search); `progress`:
-        show a progress bar.
+    - `max_steps`: quasi-Newton steps at most (each with a line search; 0
+        evaluates the starts only); `progress`: show a progress bar.
 
     **Returns:** a [`jaxwheel.TuneResult`][]. A start that did not converge gives a
-    warning naming the reason and its last projected gradient.
+    warning naming the reason and its last projected gradient. A start that stopped
+    with its constraints violated is moved onto them (Gauss-Newton steps on the
+    violated constraints, `TuneResult.restored`): the point reported meets the
+    constraints, and is not claimed optimal.
 
     **Example:**
 
@@ -149,8 +153,8 @@ def tune(
     hi = np.array([float(bounds.get(n, (0.0, math.inf))[1]) for n in free])
     if np.any(np.isnan(lo) | np.isnan(hi)) or np.any(lo >= hi):
         raise ValueError(f"bounds must have low < high, got {bounds}.")
-    if max_steps < 1:
-        raise ValueError(f"max_steps must be >= 1, got {max_steps}.")
+    if max_steps < 0:
+        raise ValueError(f"max_steps must be >= 0, got {max_steps}.")
     checked = [("gtol", gtol), ("ctol", ctol), ("target_rtol", target_rtol)]
     if objective_scale is not None:
         checked.append(("objective_scale", objective_scale))
@@ -325,9 +329,45 @@ def tune(
         )
     bar.close()
     status = np.where(status == opt.RUNNING, opt.STEP_LIMIT, status)
+    # a start that stopped with its constraints violated is moved onto them
+    # (`jaxwheel._tuning.restore`): a point that does not meet its bounds is not
+    # reported as the optimum
+    tol_feasible = max(100 * ctol, 1e-6)
+    restored = np.zeros(nstart, bool)
+    restorations = np.zeros(nstart, int)
+    if rows:
+        restore_bar = []  # made at the first evaluation: most solves need none
+
+        def evaluate_at(x):
+            if not restore_bar:
+                restore_bar.append(
+                    _Progress(16, progress, desc="tune: restoring feasibility")
+                )
+            evaluated = _step_batch(problem, _init_batch(problem, x, *args), *args)
+            restore_bar[0].update(violation=float(np.max(np.abs(evaluated.c))))
+            return evaluated
+
+        state, restored, restorations = restore(
+            evaluate_at, state, xlo, xhi, eq_np, tol_feasible
+        )
+        for bar_ in restore_bar:
+            bar_.close()
+        state = eqx.tree_at(
+            lambda s: s.evaluations,
+            state,
+            state.evaluations + jnp.asarray(restorations, state.evaluations.dtype),
+        )
     final = objective_value(state)
     gnorm = pg(state)
     reasons = [opt.REASONS[int(s)] for s in status]
+    for i in np.flatnonzero(restorations):
+        if restored[i]:
+            reasons[i] += (
+                f"; ended infeasible, restored to the constraints in "
+                f"{restorations[i]} evaluations (feasible, not optimal)"
+            )
+        else:
+            reasons[i] += "; ended infeasible, and restoring feasibility failed"
     converged = status == opt.CONVERGED
     if target is not None:
         # a KKT point of the least squares that misses the target
@@ -347,7 +387,7 @@ def tune(
         axis=1,
         initial=0.0,
     )
-    feasible = viol <= max(100 * ctol, 1e-6)
+    feasible = (viol <= tol_feasible) | restored
     if target is not None:
         score = -np.abs(final - target)
     else:
@@ -408,6 +448,7 @@ def tune(
         num_steps=jnp.asarray(state.steps),
         num_evaluations=jnp.asarray(state.evaluations),
         differentiable=jnp.asarray(raw_ok[best]),
+        restored=jnp.asarray(restored),
     )
     _warn_unconverged(result)
     return result

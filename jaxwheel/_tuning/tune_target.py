@@ -137,6 +137,7 @@ def _target_1d(problem, x0, xlo, xhi, target, tol, max_steps, progress):
         num_steps=jnp.asarray([len(h) - 1 for _, h, *_ in runs]),
         num_evaluations=jnp.asarray([n for *_, n, _ in runs]),
         differentiable=jnp.asarray(runs[best][5]),
+        restored=jnp.zeros(len(runs), bool),
     )
     _warn_unconverged(result)
     return result

@@ -117,6 +117,10 @@ class TuneResult(eqx.Module):
     - `num_steps`: steps taken per start; `num_evaluations`: objective evaluations
         (with derivatives) per start.
     - `differentiable`: the objective's derivative exists at the optimum.
+    - `restored`: per start, it stopped (unconverged) with its constraints
+        violated and was moved onto them by Gauss-Newton steps on the violated
+        constraints (`jaxwheel._tuning.restore`): its point is feasible, not
+        optimal, and its multipliers are the solve's last estimates.
 
     **Example:**
 
@@ -154,6 +158,7 @@ class TuneResult(eqx.Module):
     num_steps: Int[Array, " starts"]
     num_evaluations: Int[Array, " starts"]
     differentiable: Bool[Array, ""]
+    restored: Bool[Array, " starts"]
 
     def as_dict(self) -> dict:
         """A JSON-ready summary.
@@ -162,9 +167,9 @@ class TuneResult(eqx.Module):
         "optimum": {FIELD: float}, "converged": bool (the best start), "reason",
         "projected_gradient", "residual", "active_bounds": {FIELD: "lower"|"upper"},
         "constraints": [{"name", "value", "active", "multiplier"}], "differentiable",
-        "num_steps", "starts": [{"optimum", "value", "converged", "reason",
-        "projected_gradient", "num_steps"} per start], "history": [[float per step]
-        per start]}`.
+        "num_steps", "restored", "starts": [{"optimum", "value", "converged",
+        "reason", "projected_gradient", "num_steps", "restored"} per start],
+        "history": [[float per step] per start]}`.
         """
 
         def num(x):
@@ -186,6 +191,7 @@ class TuneResult(eqx.Module):
                     "projected_gradient": num(self.projected_gradient[i]),
                     "residual": num(self.residual[i]),
                     "num_steps": int(self.num_steps[i]),
+                    "restored": bool(self.restored[i]),
                 }
             )
         return {
@@ -216,6 +222,7 @@ class TuneResult(eqx.Module):
             ],
             "differentiable": bool(self.differentiable),
             "num_steps": int(self.num_steps[best]),
+            "restored": bool(self.restored[best]),
             "starts": starts,
             "history": [
                 [float(v) for v in row if np.isfinite(v)]
