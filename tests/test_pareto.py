@@ -213,3 +213,40 @@ def test_restoration_that_cannot_reach_the_constraint_says_so():
     assert float(res.value) == pytest.approx(
         (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
     )
+
+
+def test_zero_steps_evaluates_the_start_and_restores_it():
+    # max_steps=0: no quasi-Newton step; a feasible start is reported as it is,
+    # an infeasible one is moved onto the constraint (the closed form: the same
+    # least-norm step along the scaled gradient as above, here from the start)
+    p0 = jw.WheelsetParams()  # g = 1.0 + 0.1 = 1.1
+    free = ["spring_stiffness", "kinetic_friction"]
+    with pytest.warns(UserWarning, match="step limit"):
+        # evaluated, not stepped: "not converged" (step limit), and tune warns
+        at = jw.tune(
+            Distance(),
+            p0,
+            free,
+            constraints=[jw.Constraint(Margin(), lower=1.0)],
+            max_steps=0,
+            progress=False,
+        )
+    np.testing.assert_array_equal(np.asarray(at.optimum), [1e6, 1000.0])
+    assert float(at.value) == pytest.approx(0.25, rel=1e-14)  # (1 - 0.5)^2 + 0
+    assert not bool(at.restored[0]) and int(at.num_steps[0]) == 0
+    with pytest.warns(UserWarning, match="restored to the constraints"):
+        moved = jw.tune(
+            Distance(),
+            p0,
+            free,
+            constraints=[jw.Constraint(Margin(), lower=1.2)],
+            max_steps=0,
+            progress=False,
+        )
+    got = np.asarray(moved.optimum)
+    assert got[0] / 1e6 + 0.1 * got[1] / 1000.0 == pytest.approx(
+        1.2 + 0.5e-6 * 1.2, abs=1e-12
+    )
+    # along (s_K^2 / 1e6, 0.1 s_F^2 / 1000) = (1e6, 100) from (1e6, 1000)
+    step = got - np.array([1e6, 1000.0])
+    assert step[1] / step[0] == pytest.approx(1e-4, rel=1e-10)
