@@ -143,46 +143,55 @@ def test_tune_restores_an_infeasible_end_onto_the_constraint():
     # start's values, no bounds given), and g lands tol/2 = 5e-7 (scaled by the
     # bound: 5.5e-7) inside
     p0 = jw.WheelsetParams()
-    con = jw.Constraint(Margin(), lower=1.1)
-    with pytest.warns(UserWarning, match="restored to the constraints"):
-        res = jw.tune(
-            Distance(),
-            p0,
-            ["spring_stiffness", "kinetic_friction"],
-            constraints=[con],
-            max_steps=1,
-            progress=False,
-        )
+    res = _one_step(Margin(), match="restored to the constraints")
     end = np.asarray(res.history_points[0, -1])  # where the solve stopped
-    margin = lambda z: z[0] / 1e6 + 0.1 * z[1] / 1000.0  # noqa: E731
-    assert margin(end) < 1.1 - 1e-3  # infeasible: the test means something
+    assert _margin(end) < 1.1 - 1e-3  # infeasible: the test means something
     assert bool(res.restored[0]) and not bool(res.converged[0])
     assert "restored to the constraints in 1 evaluations" in res.reason[0]
-    got = np.asarray(res.optimum)
-    assert margin(got) == pytest.approx(1.1 + 5.5e-7, abs=1e-12)
-    assert float(res.constraint_values[0]) == pytest.approx(margin(got), abs=1e-14)
+    got = _check_reported(res)
+    assert _margin(got) == pytest.approx(1.1 + 5.5e-7, abs=1e-12)
     s = np.array([p0.spring_stiffness, p0.kinetic_friction])
     direction = np.array([s[0] ** 2 / 1e6, 0.1 * s[1] ** 2 / 1000.0])
     step = got - end
     cos = step @ direction / (np.linalg.norm(step) * np.linalg.norm(direction))
     assert cos == pytest.approx(1.0, abs=1e-12)
-    # the value reported is the objective there
-    assert float(res.value) == pytest.approx(
-        (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
-    )
     assert res.as_dict()["restored"] is True
 
 
-class FailingMargin(jw.AbstractObjective):
-    # g = x + 0.1 y, whose evaluation fails (NaN, not differentiable) for y > 1.01
-    name = "margin"
-    unit = "1"
+def _margin(z):
+    return z[0] / 1e6 + 0.1 * z[1] / 1000.0
 
+
+def _one_step(constraint, match, lower=1.1, max_steps=1):
+    # max_steps augmented-Lagrangian steps of Distance s.t. constraint >= lower, from
+    # the defaults (K_s = 1e6 N/m, F_k = 1000 N: g = 1.1)
+    with pytest.warns(UserWarning, match=match):
+        return jw.tune(
+            Distance(),
+            jw.WheelsetParams(),
+            ["spring_stiffness", "kinetic_friction"],
+            constraints=[jw.Constraint(constraint, lower=lower)],
+            max_steps=max_steps,
+            progress=False,
+        )
+
+
+def _check_reported(res):
+    # the values reported are the objective's and the constraint's at the point
+    got = np.asarray(res.optimum)
+    assert float(res.constraint_values[0]) == pytest.approx(_margin(got), abs=1e-14)
+    assert float(res.value) == pytest.approx(
+        (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
+    )
+    return got
+
+
+class FailingMargin(Margin):
+    # g = x + 0.1 y, whose evaluation fails (NaN, not differentiable) for y > 1.01
     def evaluate(self, params):
-        x = params.spring_stiffness / 1e6
-        y = params.kinetic_friction / 1000.0
-        fails = y > 1.01
-        return jnp.where(fails, jnp.nan, x + 0.1 * y), ~fails
+        fails = params.kinetic_friction / 1000.0 > 1.01
+        g, _ = super().evaluate(params)
+        return jnp.where(fails, jnp.nan, g), ~fails
 
 
 def test_restoration_that_cannot_reach_the_constraint_says_so():
@@ -192,61 +201,25 @@ def test_restoration_that_cannot_reach_the_constraint_says_so():
     # where the evaluation fails, the shorter ones stop short. The start is
     # reported unrestored, where its solve stopped, with the values evaluated there
     # (not the failed trial's zeros)
-    p0 = jw.WheelsetParams()
-    con = jw.Constraint(FailingMargin(), lower=1.1)
-    with pytest.warns(UserWarning, match="restoring feasibility failed"):
-        res = jw.tune(
-            Distance(),
-            p0,
-            ["spring_stiffness", "kinetic_friction"],
-            constraints=[con],
-            max_steps=1,
-            progress=False,
-        )
+    res = _one_step(FailingMargin(), match="restoring feasibility failed")
     assert not bool(res.restored[0]) and not bool(res.converged[0])
-    got = np.asarray(res.optimum)
+    got = _check_reported(res)
     np.testing.assert_array_equal(got, np.asarray(res.history_points[0, -1]))
-    g = got[0] / 1e6 + 0.1 * got[1] / 1000.0
-    assert "restoring feasibility failed" in res.reason[0]
-    assert float(res.constraint_values[0]) == pytest.approx(g, abs=1e-14)
-    assert g < 1.1
-    assert float(res.value) == pytest.approx(
-        (got[0] / 1e6 - 0.5) ** 2 + (got[1] / 1000.0 - 1.0) ** 2, rel=1e-12
-    )
+    assert _margin(got) < 1.1
 
 
 def test_zero_steps_evaluates_the_start_and_restores_it():
     # max_steps=0: no quasi-Newton step; a feasible start is reported as it is,
     # an infeasible one is moved onto the constraint (the closed form: the same
     # least-norm step along the scaled gradient as above, here from the start)
-    p0 = jw.WheelsetParams()  # g = 1.0 + 0.1 = 1.1
-    free = ["spring_stiffness", "kinetic_friction"]
-    with pytest.warns(UserWarning, match="step limit"):
-        # evaluated, not stepped: "not converged" (step limit), and tune warns
-        at = jw.tune(
-            Distance(),
-            p0,
-            free,
-            constraints=[jw.Constraint(Margin(), lower=1.0)],
-            max_steps=0,
-            progress=False,
-        )
+    # (a start evaluated and not stepped is "not converged": step limit, a warning)
+    at = _one_step(Margin(), match="step limit", lower=1.0, max_steps=0)
     np.testing.assert_array_equal(np.asarray(at.optimum), [1e6, 1000.0])
     assert float(at.value) == pytest.approx(0.25, rel=1e-14)  # (1 - 0.5)^2 + 0
     assert not bool(at.restored[0]) and int(at.num_steps[0]) == 0
-    with pytest.warns(UserWarning, match="restored to the constraints"):
-        moved = jw.tune(
-            Distance(),
-            p0,
-            free,
-            constraints=[jw.Constraint(Margin(), lower=1.2)],
-            max_steps=0,
-            progress=False,
-        )
-    got = np.asarray(moved.optimum)
-    assert got[0] / 1e6 + 0.1 * got[1] / 1000.0 == pytest.approx(
-        1.2 + 0.5e-6 * 1.2, abs=1e-12
-    )
+    moved = _one_step(Margin(), match="restored", lower=1.2, max_steps=0)
+    got = _check_reported(moved)
+    assert _margin(got) == pytest.approx(1.2 + 0.5e-6 * 1.2, abs=1e-12)
     # along (s_K^2 / 1e6, 0.1 s_F^2 / 1000) = (1e6, 100) from (1e6, 1000)
     step = got - np.array([1e6, 1000.0])
     assert step[1] / step[0] == pytest.approx(1e-4, rel=1e-10)
