@@ -47,7 +47,7 @@ from .._misc.custom_types import Float
 from .._wheelset.params import check_params, WheelsetParams
 from . import optimize as opt
 from .objectives import AbstractObjective
-from .restore import restore
+from .restore import restore, violation
 from .tune_problem import (
     _check_where,
     _init_batch,
@@ -344,7 +344,8 @@ def tune(
                     _Progress(16, progress, desc="tune: restoring feasibility")
                 )
             evaluated = _step_batch(problem, _init_batch(problem, x, *args), *args)
-            restore_bar[0].update(violation=float(np.max(np.abs(evaluated.c))))
+            v = violation(np.asarray(evaluated.c), eq_np)
+            restore_bar[0].update(violation=float(np.max(v, initial=0.0)))
             return evaluated
 
         state, restored, restorations = restore(
