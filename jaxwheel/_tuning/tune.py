@@ -344,8 +344,10 @@ def tune(
                     _Progress(16, progress, desc="tune: restoring feasibility")
                 )
             evaluated = _step_batch(problem, _init_batch(problem, x, *args), *args)
+            # a failed evaluation returns the unevaluated start (c = 0): not shown
             v = violation(np.asarray(evaluated.c), eq_np)
-            restore_bar[0].update(violation=float(np.max(v, initial=0.0)))
+            v = v[np.asarray(evaluated.evaluated)]
+            restore_bar[0].update(violation=float(np.max(v)) if v.size else np.nan)
             return evaluated
 
         state, restored, restorations = restore(
