@@ -61,6 +61,7 @@ def _correction(x, c, jc, lower, upper, equality, margin):
 
 
 _MERGED = ("x", "f", "gf", "c", "jc", "ok", "evaluated", "aux")
+MAX_RESTORE_EVALUATIONS = 16
 
 
 def restore(
@@ -70,7 +71,7 @@ def restore(
     upper,
     equality,
     tol: float,
-    max_evaluations: int = 16,
+    max_evaluations: int = MAX_RESTORE_EVALUATIONS,
 ):
     """Restore every start of the batch `state` (an `optimize.State` with a
     leading start axis) whose constraints are violated by more than `tol` (scaled

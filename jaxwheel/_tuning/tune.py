@@ -47,7 +47,7 @@ from .._misc.custom_types import Float
 from .._wheelset.params import check_params, WheelsetParams
 from . import optimize as opt
 from .objectives import AbstractObjective
-from .restore import restore, violation
+from .restore import MAX_RESTORE_EVALUATIONS, restore, violation
 from .tune_problem import (
     _check_where,
     _init_batch,
@@ -254,17 +254,18 @@ def tune(
     equality = jnp.asarray([r[4] for r in rows], bool)
     args = (jnp.asarray(xlo), jnp.asarray(xhi), equality, options)
 
-    def evaluated_start(problem):
-        # the first step evaluates the start (the step's compiled evaluation)
-        state = _init_batch(problem, jnp.asarray(x0), *args)
+    def evaluated_at(problem, x):
+        # the first step of a fresh state evaluates its point (the step's compiled
+        # evaluation; where it fails, the state comes back unevaluated)
+        state = _init_batch(problem, jnp.asarray(x), *args)
         return _step_batch(problem, state, *args)
 
     # the bar's first step includes the compilation, timed apart
     bar = _Progress(max_steps, progress)
     # the sizes: the objective and the constraint functions at the first start, from
     # an unscaled problem of the same structure (no new compilation)
-    probe = evaluated_start(
-        make(1.0, [(r[0], r[1], r[2], 1.0, r[4]) for r in rows], 0.0)
+    probe = evaluated_at(
+        make(1.0, [(r[0], r[1], r[2], 1.0, r[4]) for r in rows], 0.0), x0
     )
     v0, g0 = float(probe.aux[0][0]), np.asarray(probe.aux[1][0])
     if objective_scale is not None:
@@ -275,7 +276,7 @@ def tune(
         fscale = max(abs(target), 1.0)
     rows = _rows(constraints, g0)
     problem = make(fscale, rows, 0.0 if target is None else target)
-    state = evaluated_start(problem)
+    state = evaluated_at(problem, x0)
     nstart = points.shape[0]
 
     def unscaled(x):
@@ -341,9 +342,13 @@ def tune(
         def evaluate_at(x):
             if not restore_bar:
                 restore_bar.append(
-                    _Progress(16, progress, desc="tune: restoring feasibility")
+                    _Progress(
+                        MAX_RESTORE_EVALUATIONS,
+                        progress,
+                        desc="tune: restoring feasibility",
+                    )
                 )
-            evaluated = _step_batch(problem, _init_batch(problem, x, *args), *args)
+            evaluated = evaluated_at(problem, x)
             # a failed evaluation returns the unevaluated start (c = 0): not shown
             v = violation(np.asarray(evaluated.c), eq_np)
             v = v[np.asarray(evaluated.evaluated)]
