@@ -21,6 +21,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float, Int, PyTree
 
+from .._misc.compile import analysis_jit
 from .._misc.traced import traced_numbers
 from .lens import as_lens, Where
 from .special_points import (
@@ -394,7 +395,7 @@ def _continuation_impl(
     )
 
 
-_continuation_jit = eqx.filter_jit(_continuation_impl)
+_continuation_jit = analysis_jit(_continuation_impl)
 
 
 def continuation(

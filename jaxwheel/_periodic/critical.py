@@ -67,6 +67,7 @@ from .._engine.simulate import as_results
 from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem, state_size
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from .._misc.compile import analysis_jit
 from .._misc.traced import as_float_leaves, traced_numbers
 from .._stationary.hopf import boundary_hopf
 from .._wheelset.params import check_params, WheelsetParams
@@ -174,7 +175,7 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
     return fold(params, u_start, jnp.asarray(warm), options)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _critical_speed(
     params, where, start_speed, guess, transient, start, alg, hopf, hold=()
 ):

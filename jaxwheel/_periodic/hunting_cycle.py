@@ -31,6 +31,7 @@ from .._engine.sections import SystemSection
 from .._engine.simulate import as_results
 from .._engine.solution import RESULTS
 from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
 from .._misc.traced import as_float_leaves, traced_float, traced_numbers
@@ -159,7 +160,7 @@ def _cycle(params, guess, k, sh):
     return cycle(params, guess, options)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _hunting_cycle(params, guess, x0, transient, k, sh: Shooting):
     if guess is None:
         _, lanes = _run_section(

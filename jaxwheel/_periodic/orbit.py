@@ -63,6 +63,7 @@ from .._continuation.types import bifurcation_name as bifurcation_name
 from .._engine.friction_system import AbstractDryFrictionSystem
 from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem, as_system, state_size
+from .._misc.compile import analysis_jit
 from .._misc.repr import pretty_repr
 from .._misc.traced import as_float_leaves, traced_numbers
 from .._misc.user_warning import warn_user
@@ -423,7 +424,7 @@ def _section_maps_tangent(ev: _MapEval, params, dparams):
     return dz if np.any(dz != 0) else None
 
 
-@eqx.filter_jit
+@analysis_jit
 def _correct_kernel(u_pred, normal, params, where, k: int, alg: Shooting):
     params = jax.lax.stop_gradient(params)
     sol = newton(u_pred, normal, normal @ u_pred, params, where, k, alg)

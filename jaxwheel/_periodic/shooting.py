@@ -56,6 +56,7 @@ from .._engine.system import (
     start_mode,
     state_size,
 )
+from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, Bool, Float, Int
 from .._misc.repr import pretty_repr
 
@@ -261,7 +262,7 @@ def _parts(x):
     return tuple(x[..., i] for i in range(x.shape[-1]))
 
 
-@eqx.filter_jit
+@analysis_jit
 def _kernel(x0, params, dparams, t_end, transient, num_target, mode0, solver, opts):
     def run(x0, params):
         lanes = run_lane(x0, params, t_end, transient, num_target, solver, opts, mode0)

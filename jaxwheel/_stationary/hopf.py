@@ -28,6 +28,7 @@ from .._continuation.continuation import lens_mask, set_by_mask
 from .._continuation.lens import _speed, as_lens, Where
 from .._continuation.special_points import _sorted_eigenvalues
 from .._engine.solution import RESULTS
+from .._misc.compile import analysis_jit
 from .._misc.repr import pretty_repr
 from .._wheelset.model import mode_field
 from .._wheelset.params import check_params, WheelsetParams
@@ -290,7 +291,7 @@ def _boundary_hopf_impl(
     )
 
 
-_boundary_hopf = eqx.filter_jit(_boundary_hopf_impl)
+_boundary_hopf = analysis_jit(_boundary_hopf_impl)
 
 
 def boundary_hopf(
@@ -355,7 +356,7 @@ def boundary_hopf(
     )
 
 
-@eqx.filter_jit
+@analysis_jit
 def _boundary_lyapunov_coefficient(params, side):
     params = check_params(params)
     x_plus, x_minus = _boundary_equilibria(params)

@@ -13,6 +13,7 @@ from jaxtyping import Array, ArrayLike, Complex, Float
 from .._continuation.continuation import lens_mask, set_by_mask
 from .._continuation.lens import _speed, Where
 from .._engine.solution import RESULTS
+from .._misc.compile import analysis_jit
 from .._misc.repr import pretty_repr
 from .._wheelset.params import check_params, WheelsetParams
 from .hopf import (
@@ -52,7 +53,7 @@ class HopfSweep(eqx.Module):
     result: RESULTS
 
 
-@eqx.filter_jit
+@analysis_jit
 def _hopf_sweep(params, values, mask, search, num_search, solver, max_steps):
     params = check_params(params)
     speed_mask = lens_mask(params, _speed)

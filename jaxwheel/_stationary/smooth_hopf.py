@@ -16,6 +16,7 @@ from .._continuation.continuation import lens_mask, set_by_mask
 from .._continuation.lens import _speed, as_lens, Where
 from .._continuation.special_points import _sorted_eigenvalues
 from .._engine.solution import RESULTS
+from .._misc.compile import analysis_jit
 from .._misc.repr import pretty_repr
 from .._wheelset.params import WheelsetParams
 from .hopf import (
@@ -67,7 +68,7 @@ def _equilibrium(f, x0, params, solver, max_steps):
     return jnp.where(ok, sol.value, jnp.nan)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _smooth_hopf(
     f, x0, params, guess, mask, search, num_search, solver, max_steps, throw
 ):

@@ -35,6 +35,7 @@ from .._engine.solution import RESULTS
 from .._engine.solver import EventDrivenSolver
 from .._engine.system import AbstractFilippovSystem, CHOOSE_MODE, start_mode
 from .._misc.autodiff import forward_gradient_rule
+from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
 from .._misc.traced import traced_float
@@ -171,7 +172,7 @@ def _measure(params, x0, o: _ResponseOptions):
 _measure_differentiable = forward_gradient_rule(_measure)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _response(params, x0, o: _ResponseOptions):
     ms, min_acc, num_events, result = _measure_differentiable(params, x0, o)
     min_acc = jax.lax.stop_gradient(min_acc)

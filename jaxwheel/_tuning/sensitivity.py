@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
+from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, Bool, Float
 from .._misc.repr import pretty_repr
 from .._wheelset.params import check_params, field_names, WheelsetParams
@@ -95,9 +96,14 @@ def _value_and_grad(objective: AbstractObjective):
     return jax.value_and_grad(objective.evaluate, has_aux=True)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _jitted(objective, params):
     return _value_and_grad(objective)(params)
+
+
+@analysis_jit
+def _jitted_batch(objective, params):
+    return jax.vmap(_value_and_grad(objective))(params)
 
 
 def sensitivity(
@@ -133,7 +139,7 @@ def sensitivity(
         (value, ok), grad = _jitted(objective, params)
     else:
         flat = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch).reshape(-1), params)
-        (value, ok), grad = eqx.filter_jit(jax.vmap(_value_and_grad(objective)))(flat)
+        (value, ok), grad = _jitted_batch(objective, flat)
         shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
         value, ok, grad = shape(value), shape(ok), jtu.tree_map(shape, grad)
         params = jtu.tree_map(lambda a: jnp.broadcast_to(a, batch), params)

@@ -12,6 +12,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._continuation.lens import lens_fields
+from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, Float
 from .._wheelset.params import WheelsetParams
 from . import optimize as opt
@@ -70,21 +71,21 @@ class _Problem(eqx.Module):
         return f, c, ok, (value, g)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _init_batch(problem, x0, lower, upper, equality, options):
     return jax.vmap(
         lambda x: opt.minimize_init(problem, x, lower, upper, equality, options)
     )(x0)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _step_batch(problem, state, lower, upper, equality, options):
     return jax.vmap(
         lambda s: opt.minimize_step(problem, s, lower, upper, equality, options)
     )(state)
 
 
-@eqx.filter_jit
+@analysis_jit
 def _value_and_derivative(problem, x):
     # J, dJ/dx and the flag of a one-parameter target solve (scaled x)
     def fn(xx):

@@ -1,0 +1,91 @@
+"""How jaxwheel's analyses are compiled: `analysis_jit`, an `equinox.filter_jit` that
+asks XLA:CPU for its classic (LLVM IR) fusion emitters instead of its MLIR ones.
+
+The analyses (shooting, periodic orbits, the critical speed, continuation, the Hopf
+tools, tuning) run one to a few lanes of the event loop with forward-mode tangents,
+and on a CPU their first call is mostly XLA compiling. Measured on the 2-core machine,
+one core, the same program each way (classic / MLIR emitters): `hunting_cycle`
+compiled in 28.3 / 43.9 s and ran in 0.113 / 0.155 s; `critical_speed` 40.0 / 49.5 s
+and 0.37 / 0.57 s; a scalar `simulate` 3.1 / 8.1 s. Batched integration is left to
+XLA's default (`simulate`, `poincare`, `diagram`): there the MLIR emitters run
+faster (8 lanes: 8.7 against 15.2 ms per lane; 64 lanes: 3.1 against 3.5).
+
+The two emitters round differently in the last bits (the same program, the same
+operations, other instructions), so a result computed both ways agrees to its
+tolerance, not bitwise. `JAXWHEEL_FUSION_EMITTERS=1` keeps XLA's default everywhere;
+an XLA without the option (a GPU build ignores it, a future one may drop it) gets its
+default too.
+"""
+
+import functools
+import os
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+
+_CLASSIC = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def analysis_compiler_options() -> dict:
+    """The XLA options of `analysis_jit`: the classic CPU emitters where this XLA
+    knows the option and `JAXWHEEL_FUSION_EMITTERS` is unset, else none."""
+    if os.environ.get("JAXWHEEL_FUSION_EMITTERS", "").strip() not in ("", "0"):
+        return {}
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_CLASSIC).lower(
+            jnp.zeros(())
+        ).compile()
+    except Exception:  # an XLA that does not know the option
+        return {}
+    return dict(_CLASSIC)
+
+
+def _top_level() -> bool:
+    # JAX takes compiler options only for a jit it compiles itself: called eagerly,
+    # or under eager `jax.vmap`/`jax.jvp` (their rules bind the jit again one level
+    # up); staged into an outer jit, a `jax.grad` or anything else, not
+    try:
+        from jax._src import core
+        from jax._src.interpreters import ad, batching
+
+        trace = core.trace_ctx.trace
+        while isinstance(trace, (ad.JVPTrace, batching.BatchTrace)):
+            trace = trace.parent_trace
+        return isinstance(trace, core.EvalTrace)
+    except Exception:  # another JAX's internals: no options
+        return False
+
+
+class _AnalysisJit:
+    # two filter_jits, made at first use (so that importing jaxwheel compiles
+    # nothing): with the options where JAX compiles the call itself, plain where
+    # the call is staged into an outer computation
+    def __init__(self, fun):
+        functools.update_wrapper(self, fun)
+        self._fun = fun
+        self._jits = {}
+
+    def _get(self, top: bool):
+        if top not in self._jits:
+            options = analysis_compiler_options() if top else {}
+            self._jits[top] = eqx.filter_jit(self._fun, compiler_options=options)
+        return self._jits[top]
+
+    def __call__(self, *args, **kwargs):
+        return self._get(_top_level())(*args, **kwargs)
+
+    def __getattr__(self, name):  # `_cached`, `lower`: those of the eager filter_jit
+        if name.startswith("__") or name in ("_fun", "_jits"):
+            raise AttributeError(name)
+        return getattr(self._get(True), name)
+
+
+def analysis_jit(fun):
+    """`equinox.filter_jit(fun)`, compiled with `analysis_compiler_options()` where
+    JAX compiles the call itself (eagerly, or under an eager `jax.vmap` or
+    `jax.jvp`/`jax.jacfwd`); staged into an outer `jax.jit` or `jax.grad`, the
+    outer compile's options apply, as for any nested jit."""
+    return _AnalysisJit(fun)
