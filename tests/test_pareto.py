@@ -96,6 +96,10 @@ def test_front_reports_as_a_table_a_dict_and_a_figure(front, tmp_path):
     text = front.table()
     assert "distance" in text and "margin" in text and "spring_stiffness" in text
     assert len(text.splitlines()) == 1 + len(TARGETS)
+    # one "restored" column, "yes" exactly in the rows of the restored solves
+    assert text.splitlines()[0].split().count("restored") == 1
+    for row, restored in zip(text.splitlines()[1:], np.asarray(front.restored)):
+        assert row.split()[6] == ("yes" if restored else "no")
     d = json.loads(json.dumps(front.as_dict()))
     assert d["objective"] == "distance" and len(d["points"]) == len(TARGETS)
     assert d["points"][0]["active"] is False

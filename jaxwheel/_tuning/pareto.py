@@ -69,7 +69,7 @@ class ParetoFront(eqx.Module):
         """The front as a text table, one row per target."""
         head = (
             f"{'target':>12} {self.constraint:>12} {self.objective:>12} "
-            f"{'multiplier':>11} active conv  "
+            f"{'multiplier':>11} active conv restored  "
             + " ".join(f"{n:>16}" for n in self.free)
         )
         rows = [head]
@@ -80,7 +80,8 @@ class ParetoFront(eqx.Module):
                 f"{float(self.values[k]):12.6g} "
                 f"{float(self.multipliers[k]):11.4g} "
                 f"{'yes' if self.active[k] else 'no':>6} "
-                f"{'yes' if self.converged[k] else 'no':>4}  "
+                f"{'yes' if self.converged[k] else 'no':>4} "
+                f"{'yes' if self.restored[k] else 'no':>8}  "
                 + " ".join(f"{float(v):16.8g}" for v in np.asarray(self.optima[k]))
             )
         return "\n".join(rows)
