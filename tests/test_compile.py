@@ -8,26 +8,18 @@ import os
 import subprocess
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxwheel as jw
 from jaxwheel._misc import compile as jw_compile
 
 
-def _xla_knows_the_option():
-    try:
-        jax.jit(lambda x: x * 2, compiler_options=jw_compile._CLASSIC).lower(
-            jnp.ones(())
-        ).compile()
-    except Exception:
-        return False
-    return True
-
-
 def test_options_follow_the_environment(monkeypatch):
-    expected = dict(jw_compile._CLASSIC) if _xla_knows_the_option() else {}
+    # an option XLA does not know is refused, and then no options are asked for
+    assert not jw_compile._accepted({"xla_no_such_option_in_any_xla": True})
+    expected = (
+        dict(jw_compile._CLASSIC) if jw_compile._accepted(jw_compile._CLASSIC) else {}
+    )
     try:
         monkeypatch.delenv("JAXWHEEL_FUSION_EMITTERS", raising=False)
         jw_compile.analysis_compiler_options.cache_clear()

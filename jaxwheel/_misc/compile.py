@@ -28,19 +28,24 @@ import jax.numpy as jnp
 _CLASSIC = {"xla_cpu_use_fusion_emitters": False}
 
 
+def _accepted(options: dict) -> bool:
+    # whether this XLA compiles a trivial program with `options`
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=options).lower(
+            jnp.zeros(())
+        ).compile()
+    except Exception:  # an option this XLA does not know
+        return False
+    return True
+
+
 @functools.cache
 def analysis_compiler_options() -> dict:
     """The XLA options of `analysis_jit`: the classic CPU emitters where this XLA
     knows the option and `JAXWHEEL_FUSION_EMITTERS` is unset, else none."""
     if os.environ.get("JAXWHEEL_FUSION_EMITTERS", "").strip() not in ("", "0"):
         return {}
-    try:
-        jax.jit(lambda x: x + 1, compiler_options=_CLASSIC).lower(
-            jnp.zeros(())
-        ).compile()
-    except Exception:  # an XLA that does not know the option
-        return {}
-    return dict(_CLASSIC)
+    return dict(_CLASSIC) if _accepted(_CLASSIC) else {}
 
 
 def _top_level() -> bool:

@@ -73,15 +73,16 @@ class ParetoFront(eqx.Module):
             + " ".join(f"{n:>16}" for n in self.free)
         )
         rows = [head]
+        yes = lambda flag: "yes" if flag else "no"  # noqa: E731
         for k in range(len(self.targets)):
             rows.append(
                 f"{float(self.targets[k]):12.6g} "
                 f"{float(self.constraint_values[k]):12.6g} "
                 f"{float(self.values[k]):12.6g} "
                 f"{float(self.multipliers[k]):11.4g} "
-                f"{'yes' if self.active[k] else 'no':>6} "
-                f"{'yes' if self.converged[k] else 'no':>4} "
-                f"{'yes' if self.restored[k] else 'no':>8}  "
+                f"{yes(self.active[k]):>6} "
+                f"{yes(self.converged[k]):>4} "
+                f"{yes(self.restored[k]):>8}  "
                 + " ".join(f"{float(v):16.8g}" for v in np.asarray(self.optima[k]))
             )
         return "\n".join(rows)
