@@ -1,7 +1,8 @@
 """The nonlinear critical speed in JAX: the fold's defining system, jit/vmap/grad.
 
 Independent references: the closed-form fold of cycles of a Bautin normal form
-(run through the same shooting as a Filippov system without friction); the host
+(run through the same shooting as a Filippov system without friction) and of a
+quartic one whose branch folds twice (the search down to a hunting amplitude); the host
 pseudo-arclength continuation of `continue_cycles`, which locates the fold by the
 sign change of its tangent's speed component (`test_periodic`); central finite
 differences of the critical speed itself; single calls against the vmapped batch.
@@ -13,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxtyping import Array
 from test_periodic import bautin
 
 import jaxwheel as jw
@@ -240,3 +242,119 @@ def test_band_closes_once_at_an_ordinary_fold():
     assert 0.32531 < b < 0.32563
     assert abs(float(cs.amplitude) - 1.75e-3) < 0.01e-3
     assert float(cs.stick_time) > 1e-3
+
+
+class Quartic(jw.AbstractFilippovSystem):
+    r"""$\dot r = r(\mu + c_1\rho + c_2\rho^2 + c_3\rho^3 + c_4\rho^4)$, $\rho = r^2$,
+    $\dot\theta = -1$, two decaying idle states, no friction: cycles
+    $\mu = f(\rho) = -(c_1\rho + \dots + c_4\rho^4)$. With $c = (1.62, -10.72, 18.8,
+    -10)$, $f'(\rho) = 40(\rho - 0.1)(\rho - 0.5)(\rho - 0.81)$: going down from
+    $r = 1$ the branch folds at $r = 0.9$ ($\mu = 0.0347733$), turns back at
+    $r = \sqrt{0.5}$ and folds again, lower, at $r = \sqrt{0.1}$ ($\mu = -0.0726$)."""
+
+    mu: Array
+    c1: Array
+    c2: Array
+    c3: Array
+    c4: Array
+    stick_bound: Array
+
+    def field(self, x, mode):
+        x1, x2, x3, x4 = x
+        rho = x1 * x1 + x2 * x2
+        inner = self.c2 + rho * (self.c3 + rho * self.c4)
+        g = self.mu + rho * (self.c1 + rho * inner)
+        s = jnp.abs(mode)
+        return (s * (g * x1 + x2), s * (g * x2 - x1), -x3, -3 * x4)
+
+    def switching_force(self, x):
+        return x[0]
+
+
+def _f(rho):
+    return 10 * rho**4 - 18.8 * rho**3 + 10.72 * rho**2 - 1.62 * rho
+
+
+QUARTIC = Quartic(
+    *(jnp.asarray(v, dtype=float) for v in (0.3, 1.62, -10.72, 18.8, -10.0, 0.0))
+)
+
+
+def _mu(system):
+    return system.mu
+
+
+def _quartic_speed(system, h):
+    return jw.critical_speed(
+        system,
+        where=_mu,
+        start_speed=0.3,
+        guess=[0.99, 0.0, 0.0],
+        search=jw.FoldSearch(hunting_amplitude=h),
+        hopf=False,
+    )
+
+
+def test_hunting_amplitude_on_an_s_shaped_branch():
+    # closed forms of the Quartic's branch (its docstring): the first fold without a
+    # hunting amplitude; with one, the lowest point of the branch above it, a fold or
+    # the cycle of that amplitude. The speeds to 2e-8 (the cycle's parameter at a
+    # fixed amplitude holds Newton's 1e-10 tolerance on the map, times |F_mu|^-1 ~ 1e2;
+    # measured 3e-11 to 7e-9), a fold's amplitude to 1e-6 (quadratic: the speed's
+    # error is its square), an imposed amplitude to 1e-12.
+    cases = {
+        0.0: (_f(0.81), 0.9, False),  # the first fold only
+        0.2: (_f(0.1), np.sqrt(0.1), False),  # on through both folds: the lower one
+        0.5: (_f(0.25), 0.5, True),  # between them: the cycle at 0.5 is lower
+        0.95: (_f(0.95**2), 0.95, True),  # above the first fold
+    }
+    for h, (speed, amplitude, floor) in cases.items():
+        cs = _quartic_speed(QUARTIC, h)
+        assert cs.result == SUCCESS, h
+        assert abs(float(cs.speed) - speed) < 2e-8, h
+        assert abs(float(cs.amplitude) - amplitude) < (1e-12 if floor else 1e-6), h
+        assert bool(cs.at_hunting_amplitude) == floor, h
+        # the warm start's approach point lies on the branch above the result
+        assert float(cs.approach_point[0]) > float(cs.amplitude), h
+    # the hunting amplitude is a traced number: a new value does not recompile
+    from jaxwheel._periodic.critical import _critical_speed
+
+    size = _critical_speed._cached._cache_size()
+    _quartic_speed(QUARTIC, 0.6)
+    assert _critical_speed._cached._cache_size() == size
+    # a start below the hunting amplitude: a code and NaN
+    cs = _quartic_speed(QUARTIC, 1.5)
+    assert cs.result == jw.RESULTS.below_hunting_amplitude
+    assert np.isnan(float(cs.speed))
+    with pytest.raises(ValueError, match="hunting_amplitude"):
+        jw.FoldSearch(hunting_amplitude=-1e-3)
+
+
+def test_hunting_amplitude_derivatives():
+    # mu* = f(rho*) = -(c1 rho* + ... + c4 rho*^4): d mu*/d c_k = -rho*^k at the
+    # cycle of the hunting amplitude (rho* = 0.25, exactly: the amplitude is held)
+    # and at the lower fold (rho* = 0.1, by the envelope theorem); the tangent is
+    # solved to the shooting's accuracy, 1e-8 here
+    for h, rho in ((0.5, 0.25), (0.2, 0.1)):
+        grad = jax.grad(lambda s: _quartic_speed(s, h).speed)(QUARTIC)
+        got = [float(grad.c1), float(grad.c2), float(grad.c3), float(grad.c4)]
+        np.testing.assert_allclose(got, [-(rho**k) for k in (1, 2, 3, 4)], atol=1e-8)
+        assert float(grad.mu) == 0.0
+
+
+def test_wheelset_speed_at_a_hunting_amplitude(default):
+    # 5 mm, between the default fold's amplitude and the 50 m/s start's: V* is the
+    # speed of the branch's cycle of exactly 5 mm, above the fold; periodic_orbit at
+    # that speed (Newton at a fixed speed, not at a fixed amplitude) from the
+    # result's state converges to the same cycle: amplitude 5 mm to 1e-8 m (the
+    # shooting tolerance on the section point)
+    h = 0.005
+    assert float(default.amplitude) < h
+    cs = jw.critical_speed(P, search=jw.FoldSearch(hunting_amplitude=h))
+    assert cs.result == SUCCESS and bool(cs.at_hunting_amplitude)
+    assert float(cs.speed) > float(default.speed)
+    orbit = jw.periodic_orbit(
+        P.replace(speed=float(cs.speed)), np.asarray(cs.state)[[0, 2, 3]]
+    )
+    assert abs(float(orbit.points[0, 0]) - h) < 1e-8
+    assert abs(float(orbit.period) - float(cs.period)) < 1e-8

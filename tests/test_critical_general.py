@@ -124,3 +124,76 @@ def test_vehicle_critical_speed_derivative_against_central_differences(vehicle):
         jw.NonlinearCriticalSpeed(
             system=jw.systems.CoulombOscillator(1.0, 1.0, 0.1, 0.1)
         )
+
+
+# notebook 08's 70 m/s solve ended here (notebooks/figures/08_pareto.json)
+END70 = dict(
+    static_friction=3798.769598685749,
+    kinetic_friction=1073.0715562416062,
+    spring_stiffness=1123058.801610199,
+)
+
+# and its 66 m/s point
+END66 = dict(
+    static_friction=3552.1033578649462,
+    kinetic_friction=1162.962835619017,
+    spring_stiffness=1052448.2056025283,
+)
+
+
+@pytest.mark.slow  # ~1.5 min: warm and cold searches, a simulation
+def test_vehicle_hunts_below_its_first_fold(vehicle):
+    # At the dampers of notebook 08's 70 m/s end the branch from the hunting cycle
+    # folds (tightly, an S) at 67.3454 m/s and then goes on down as stable
+    # stick-slip cycles of a millimetre or two: the first fold met is not the lowest
+    # speed of hunting. Measured: the warm search's first fold 67.3454 m/s (7.8 mm);
+    # the cold one from 80 m/s passes it (no sign change of dV/da at its steps) and
+    # shrinks to 0.07 mm at 30 m/s (no fold); down to a hunting amplitude both give
+    # 62.2362 m/s (1 mm) and 66.3220 m/s (2 mm). The host continuation
+    # (`continue_cycles` from 80 m/s, an independent corrector) puts 1.019 mm at
+    # 62.470 m/s and 0.965 mm at 61.764 m/s, so 1 mm at 62.2 m/s.
+    car = _car(**END70)
+    first = jw.critical_speed(car, start=vehicle, hopf=False)
+    assert first.result == SUCCESS and not bool(first.at_hunting_amplitude)
+    assert abs(float(first.speed) - 67.3454) < 1e-4
+    assert jw.critical_speed(car, start_speed=80.0, hopf=False).result == (
+        jw.RESULTS.no_fold
+    )
+    found = {}
+    for h, expected in ((1e-3, 62.2362), (2e-3, 66.3220)):
+        search = jw.FoldSearch(hunting_amplitude=h)
+        warm = jw.critical_speed(car, start=vehicle, hopf=False, search=search)
+        cold = jw.critical_speed(car, start_speed=80.0, hopf=False, search=search)
+        for cs in (warm, cold):
+            assert cs.result == SUCCESS and bool(cs.at_hunting_amplitude)
+            assert abs(float(cs.amplitude) - h) < 1e-12
+        # the same cycle from both sides, to the shooting's accuracy (~1e-8 m/s)
+        assert abs(float(warm.speed) - float(cold.speed)) < 1e-6
+        assert abs(float(warm.speed) - expected) < 1e-4
+        found[h] = warm
+    # independent: a long simulation 1 m/s above V*(1 mm), started on its cycle,
+    # still hunts after 40 s with a peak |y| of 1-2 mm (the stable stick-slip cycle,
+    # 4 m/s below the first fold), where the first fold says nothing hunts
+    cs = found[1e-3]
+    x0 = jnp.asarray(cs.state)
+    ts = jnp.linspace(30.0, 40.0, 4001)
+    traj = jw.simulate(
+        _car(**END70, speed=float(cs.speed) + 1.0),
+        x0,
+        40.0,
+        ts=ts,
+        rtol=1e-8,
+        atol=1e-8,
+    )
+    peak = float(jnp.max(jnp.abs(traj.ys[:, 0])))
+    assert 1e-3 < peak < 2e-3, peak
+    # the front's 66 m/s point (restored onto its target: first fold 66.0000 m/s)
+    # has the same shape: 61.1747 m/s down to 1 mm, from the warm start as from
+    # cold starts at 72 and 80 m/s (measured)
+    car = _car(**END66)
+    first = jw.critical_speed(car, start=vehicle, hopf=False)
+    assert abs(float(first.speed) - 66.0) < 1e-3
+    search = jw.FoldSearch(hunting_amplitude=1e-3)
+    low = jw.critical_speed(car, start=vehicle, hopf=False, search=search)
+    assert low.result == SUCCESS and bool(low.at_hunting_amplitude)
+    assert abs(float(low.speed) - 61.1747) < 1e-4

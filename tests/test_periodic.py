@@ -373,3 +373,8 @@ def test_cli_critical_speed(capsys, critical):
     out = json.loads(capsys.readouterr().out)
     assert abs(out["critical_speed"] - float(critical.speed)) < 1e-7
     assert len(out["state"]) == 4 and out["hopf_speed"] is None
+    assert out["at_hunting_amplitude"] is False
+    # a hunting amplitude above the start's: a code, exit status 1
+    args = parser.parse_args(argv + ["--hunting-amplitude", "0.5"])
+    assert args.func(args) == 1
+    assert "hunting_amplitude" in capsys.readouterr().err

@@ -393,6 +393,10 @@ README_NUMBERS = {
     "test_vehicle_hunting_branch_down_to_its_fold_at_the_critical_speed",
     "64.935978": "tests/test_critical_general.py::"
     "test_default_vehicle_critical_speed_separates_hunting_from_decay",
+    **{
+        v: "tests/test_critical_general.py::test_vehicle_hunts_below_its_first_fold"
+        for v in ("61.1747", "62.2362", "67.3454", "66.3220")
+    },
     "0.10": VERSION,  # jaxlib 0.10.2 (Running on GPUs and clusters: known problem)
     "1.125": INPUT,
     "0.12": INPUT,

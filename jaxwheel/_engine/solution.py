@@ -70,6 +70,10 @@ class RESULTS(eqx.Enumeration):
         "smallest step (the branch may end, e.g. in a grazing, or turn in amplitude)."
     )
     max_points_reached = "The continuation reached `FoldSearch.max_points` points."
+    below_hunting_amplitude = (
+        "The cycle found at the start is smaller than `FoldSearch.hunting_amplitude`: "
+        "start at a higher speed (or lower the hunting amplitude)."
+    )
     hopf_failed = (
         "The Hopf speed was not found, and the default start speed is a multiple of it."
     )

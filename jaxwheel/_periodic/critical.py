@@ -30,6 +30,21 @@ arrival margin $\min(sR - F_s)/F_s$ through zero: stick segments appear) is loca
 the same way. Where the branch reaches a small amplitude without turning, there is no
 fold (a supercritical Hopf point): the result says so with a code and NaN.
 
+**A hunting amplitude.** The first fold met is the lowest speed of the branch only
+where the branch turns once. A branch may fold twice (an S), or go on below its first
+fold as small stick-slip cycles (a vehicle's damper at high friction: stable cycles
+of about a millimetre far below the fold of the large ones). With
+`FoldSearch.hunting_amplitude` $a_h > 0$ the search goes on through every fold down
+to the cycle of amplitude $a_h$, and
+
+$$V^*(a_h) = \min\{\mu : (a, \mu) \text{ on the branch},\ a \ge a_h\},$$
+
+the lowest of the folds met above $a_h$ (the local minima of $\mu(a)$) and of the
+cycle at $a = a_h$ itself. The search goes down in $a$ in the sense in which $\mu$
+falls at the start, so the start is never the minimum. Cycles smaller than $a_h$ do
+not count: which amplitude is harmless is the user's judgement (a fraction of the
+flange clearance, a ride limit), not the model's.
+
 **Derivatives.** At the fold $\mu^*(p) = \mu(a^*(p); p)$ with
 $\partial\mu/\partial a = 0$, so (envelope theorem)
 
@@ -37,7 +52,10 @@ $$\frac{\mathrm{d}\mu^*}{\mathrm{d}p} = \frac{\partial\mu}{\partial p}\Big|_a
   = -\left(\begin{bmatrix} F_\psi & F_{\dot\psi} & F_\mu\end{bmatrix}^{-1} F_p
   \right)_3,$$
 
-which equals $-w^TF_p/w^TF_\mu$ with $w$ the left null vector of $F_z$. It is
+which equals $-w^TF_p/w^TF_\mu$ with $w$ the left null vector of $F_z$. At the
+cycle of the hunting amplitude $a = a_h$ is fixed, so the same expression is the
+derivative exactly (no envelope argument needed); at a minimum over several folds
+it is the derivative of the lowest one (away from ties). It is
 attached with `jax.custom_jvp` (linear in the parameter tangent), so `jax.jit`,
 `jax.vmap`, `jax.grad` and `jax.jacfwd` of `critical_speed(p).speed` all work.
 
@@ -99,6 +117,8 @@ def _float_outputs(c: _Carry, params):
     nan = jnp.asarray(jnp.nan, fold.u.dtype)
     u = jnp.where(ok, fold.u, nan)
     ev = fold.eval
+    # the recorded fold's (or floor cycle's) approach point, else the last point
+    approach = jnp.where(jnp.isfinite(c.best_approach[0]), c.best_approach, c.approach)
     m = u.shape[0] - 1  # section coordinates
     multipliers = jnp.linalg.eigvals(ev.jacobian[:, :m] + jnp.eye(m, dtype=u.dtype))
     multipliers = multipliers[jnp.argsort(-jnp.abs(multipliers))]
@@ -111,8 +131,9 @@ def _float_outputs(c: _Carry, params):
         stick_time=jnp.where(ok, ev.stick_time, nan),
         crossing_sliding_speed=c.crossing[0],
         crossing_sliding_state=to_section_state(params, c.crossing[1:]),
-        approach_speed=c.approach[-1],
-        approach_point=c.approach[:-1],
+        approach_speed=approach[-1],
+        approach_point=approach[:-1],
+        at_hunting_amplitude=c.at_floor & ok,
         num_points=c.points,
         evaluations=c.evaluations,
         result=c.result,
@@ -224,6 +245,7 @@ def _critical_speed(
     code = as_results(result)
     return CriticalSpeed(
         speed=out["speed"],
+        at_hunting_amplitude=out["at_hunting_amplitude"],
         hopf_speed=jnp.where(hopf, hopf_speed, nan),
         state=out["state"],
         amplitude=out["amplitude"],
@@ -294,6 +316,11 @@ def critical_speed(
         multiplier 1, so that the fold's defining system is singular without it),
         e.g. `(3, 4)`, the body's $(y_c, \dot y_c)$ of a `Vehicle` with
         `body_fixed=True`. Not the first coordinate (the amplitude).
+
+    The fold met first is returned unless `search.hunting_amplitude` is set: then
+    $V^*$ is the lowest parameter of the branch's cycles of at least that amplitude
+    (module docstring; `CriticalSpeed.at_hunting_amplitude` tells whether it is a
+    fold or the cycle of that amplitude).
 
     **Returns:** a [`jaxwheel.CriticalSpeed`][]; check `result`.
 

@@ -3,7 +3,8 @@ branch is searched (`FoldSearch`) and the result (`CriticalSpeed`, its codes
 `jaxwheel.RESULTS`)."""
 
 import equinox as eqx
-from jaxtyping import Array, Complex, Float, Int
+import numpy as np
+from jaxtyping import Array, Bool, Complex, Float, Int
 
 from .._engine.solution import RESULTS
 from .._misc.repr import pretty_repr
@@ -22,6 +23,16 @@ class FoldSearch(eqx.Module):
         a failed correction, grown by 1.5 after one of at most 3 Newton steps).
     - `min_amplitude`: the search stops (no fold) below this fraction of the start
         amplitude.
+    - `hunting_amplitude`: the smallest cycle counted as hunting [in the units of
+        the first section coordinate: m for the wheelset and the `Vehicle`]. With
+        0 (the default) the search stops at the first fold it meets. Above 0 it
+        goes on through every fold down to a cycle of this amplitude, and $V^*$ is
+        the lowest parameter of the branch's cycles of at least this amplitude: the
+        lowest fold above it, or the cycle of exactly this amplitude where the
+        branch is still lower there (`CriticalSpeed.at_hunting_amplitude`). A
+        branch that folds twice (an S), or that goes on as small stick-slip cycles
+        below the fold it first meets, has its lowest hunting speed below the
+        first fold.
     - `max_points`: continuation points at most.
     - `locate_rtol`: the fold's amplitude is located to this relative tolerance
         (the speed, quadratic in it there, to about its square).
@@ -39,6 +50,7 @@ class FoldSearch(eqx.Module):
     min_ratio: float = 0.999
     max_ratio: float = 0.5
     min_amplitude: float = 1e-3
+    hunting_amplitude: float = 0.0
     max_points: int = 400
     locate_rtol: float = 1e-9
     max_locate_steps: int = 60
@@ -55,6 +67,11 @@ class FoldSearch(eqx.Module):
             raise ValueError(
                 "FoldSearch.min_amplitude must lie in (0, 1), got "
                 f"{self.min_amplitude}."
+            )
+        if not (np.isfinite(self.hunting_amplitude) and self.hunting_amplitude >= 0):
+            raise ValueError(
+                "FoldSearch.hunting_amplitude must be finite and >= 0, got "
+                f"{self.hunting_amplitude}."
             )
         if not (0 < self.locate_rtol < 1e-2):
             raise ValueError(
@@ -73,9 +90,12 @@ class CriticalSpeed(eqx.Module):
     **Fields:**
 
     - `speed`: the nonlinear critical speed $V^*$ [m/s] (the value of the continued
-        parameter at the fold); differentiable in the parameters (notes of
-        `jaxwheel._periodic.critical`).
+        parameter at the fold, or at the cycle of `FoldSearch.hunting_amplitude`);
+        differentiable in the parameters (notes of `jaxwheel._periodic.critical`).
         NaN where `result` is not successful.
+    - `at_hunting_amplitude`: `True` where $V^*$ is the parameter of the cycle of
+        amplitude `FoldSearch.hunting_amplitude` (the branch is lower there than
+        at any fold above it), `False` where it is a fold.
     - `hopf_speed`: the nonsmooth Hopf speed $B(V) = 0$ of the boundary equilibria
         ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found or not
         asked for.
@@ -103,6 +123,7 @@ class CriticalSpeed(eqx.Module):
     """
 
     speed: Float[Array, "*batch"]
+    at_hunting_amplitude: Bool[Array, "*batch"]
     hopf_speed: Float[Array, "*batch"]
     state: Float[Array, "*batch n"]
     amplitude: Float[Array, "*batch"]

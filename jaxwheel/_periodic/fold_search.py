@@ -48,9 +48,14 @@ class _Carry(eqx.Module):
     direction: Array  # +1: amplitude decreasing
     target: Array  # amplitude (or parameter, by_speed) of the next correction
     by_speed: Array  # the next correction holds the parameter, not the amplitude
+    to_floor: Array  # the next correction is at the hunting amplitude
     predictor: Array
     start_amplitude: Array
-    fold: NewtonSolution
+    fold: NewtonSolution  # the fold, or the lowest point of the branch so far
+    best_speed: Array  # its parameter (inf before one is recorded)
+    found: Array  # a fold recorded above the hunting amplitude
+    at_floor: Array  # the result is the cycle at the hunting amplitude
+    best_approach: Array  # the approach point of the recorded fold (NaN if none)
     crossing: Array  # (mu, z) of the crossing-sliding point, NaN if none
     crossing_done: Array
     approach: Array  # (a, z_2.., mu)
@@ -96,6 +101,8 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
     h_min = -jnp.log(jnp.asarray(alg.min_ratio, dtype))
     h_max = -jnp.log(jnp.asarray(alg.max_ratio, dtype))
     h_first = -jnp.log(jnp.asarray(alg.ratio, dtype))
+    floor = jnp.asarray(alg.hunting_amplitude, dtype)
+    floor_mode = floor > 0
 
     def cond(c: _Carry):
         return c.phase != _DONE
@@ -121,18 +128,45 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
         scale = jnp.maximum(jnp.abs(b.u[-1]), 1.0)
         steep = jnp.abs(b.g) * jnp.abs(b.u[0]) > alg.steep * scale
         a = step(b, h, direction)
+        # a step down past the hunting amplitude ends on it
+        to_floor = (~steep) & (direction > 0) & (a < floor) & (b.u[0] > floor)
+        a = jnp.where(to_floor, floor, a)
         mu = b.u[-1] - 0.05 * scale * jnp.minimum(1.0, h / h_first)
         by_mu = b.u + b.tangent * ((mu - b.u[-1]) / b.g)
         return (
             steep,
             jnp.where(steep, mu, a),
             jnp.where(steep, by_mu, predict(b, a)),
+            to_floor,
+        )
+
+    def planned(c: _Carry, b: _Branch, h, direction) -> _Carry:
+        return eqx.tree_at(
+            lambda c: (c.by_speed, c.target, c.predictor, c.to_floor),
+            c,
+            plan(b, h, direction),
         )
 
     def finish(c: _Carry, code) -> _Carry:
         return eqx.tree_at(
             lambda c: (c.phase, c.result), c, (_i32(_DONE), _i32(code._value))
         )
+
+    def finish_end(c: _Carry, code) -> _Carry:
+        # the branch ends (small amplitude, the floor): a success where a fold or
+        # the floor's cycle was recorded on the way
+        c = finish(c, code)
+        ok = jnp.where(c.found, RESULTS.successful._value, code._value)
+        return eqx.tree_at(lambda c: c.result, c, _i32(ok))
+
+    def record(c: _Carry, sol, approach, floor_point) -> _Carry:
+        lower = sol.u[-1] < c.best_speed
+        new = eqx.tree_at(
+            lambda c: (c.fold, c.best_speed, c.found, c.at_floor, c.best_approach),
+            c,
+            (sol, sol.u[-1], jnp.asarray(True), jnp.asarray(floor_point), approach),
+        )
+        return jax.tree.map(lambda x, y: jnp.where(lower, x, y), new, c)
 
     def secant(a_lo, a_hi, f_lo, f_hi, ok=True):
         # the secant's zero, or the midpoint where it leaves the bracket
@@ -166,15 +200,12 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
         def on_start(c):
             direction = jnp.where(g > 0, 1.0, -1.0).astype(dtype)
-            by_speed, target, predictor = plan(here, c.log_step, direction)
+            c = planned(c, here, c.log_step, direction)
             c = eqx.tree_at(
                 lambda c: (
                     c.phase,
                     c.last,
                     c.direction,
-                    c.target,
-                    c.by_speed,
-                    c.predictor,
                     c.start_amplitude,
                     c.approach,
                     c.points,
@@ -184,16 +215,19 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     _i32(_CONTINUE),
                     here,
                     direction,
-                    target,
-                    by_speed,
-                    predictor,
                     here.u[0],
                     here.u,
                     c.points + 1,
                 ),
             )
-            return jax.lax.cond(
+            c = jax.lax.cond(
                 ok, lambda c: c, lambda c: finish(c, codes.start_failed), c
+            )
+            return jax.lax.cond(
+                ok & (here.u[0] < floor),
+                lambda c: finish(c, codes.below_hunting_amplitude),
+                lambda c: c,
+                c,
             )
 
         def continued(c):
@@ -224,33 +258,25 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                 value = _value_of(phase)
                 a = bracket_secant(c.lo, c.hi, value)
                 return eqx.tree_at(
-                    lambda c: (c.target, c.by_speed, c.predictor),
+                    lambda c: (c.target, c.by_speed, c.to_floor, c.predictor),
                     c,
-                    (a, jnp.asarray(False), predict(c.hi, a)),
+                    (a, jnp.asarray(False), jnp.asarray(False), predict(c.hi, a)),
                 )
 
             def advance(c):
                 grow = jnp.where(sol.steps <= 3, 1.5, 1.0)
                 h = jnp.minimum(c.log_step * grow, h_max)
-                by_speed, target, predictor = plan(here, h, c.direction)
-                small = jnp.where(by_speed, here.u[0], target) < (
+                c = planned(c, here, h, c.direction)
+                small = jnp.where(c.by_speed, here.u[0], c.target) < (
                     alg.min_amplitude * c.start_amplitude
                 )
                 c = eqx.tree_at(
-                    lambda c: (
-                        c.last,
-                        c.log_step,
-                        c.target,
-                        c.by_speed,
-                        c.predictor,
-                        c.points,
-                        c.approach,
-                    ),
+                    lambda c: (c.last, c.log_step, c.points, c.approach),
                     c,
-                    (here, h, target, by_speed, predictor, c.points + 1, here.u),
+                    (here, h, c.points + 1, here.u),
                 )
                 c = jax.lax.cond(
-                    small, lambda c: finish(c, codes.no_fold), lambda c: c, c
+                    small, lambda c: finish_end(c, codes.no_fold), lambda c: c, c
                 )
                 return jax.lax.cond(
                     c.points >= alg.max_points,
@@ -259,23 +285,49 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     c,
                 )
 
+            def at_floor(c):
+                # the branch reached the hunting amplitude: its lowest point is
+                # this cycle or the lowest fold above it
+                c = record(c, sol, c.last.u, True)
+                return finish_end(c, codes.no_fold)
+
+            def dipped(c):
+                # a step in the parameter took the amplitude below the floor: back
+                # to the floor, predicted on the chord
+                t = (floor - c.last.u[0]) / (here.u[0] - c.last.u[0])
+                return eqx.tree_at(
+                    lambda c: (c.target, c.by_speed, c.to_floor, c.predictor),
+                    c,
+                    (
+                        floor,
+                        jnp.asarray(False),
+                        jnp.asarray(True),
+                        c.last.u + t * (here.u - c.last.u),
+                    ),
+                )
+
+            def other(c):
+                below = c.by_speed & (here.u[0] < floor) & (c.last.u[0] >= floor)
+                return jax.lax.cond(
+                    c.to_floor,
+                    at_floor,
+                    lambda c: jax.lax.cond(below, dipped, advance, c),
+                    c,
+                )
+
             # both in one step: the crossing first (its location then tells on
             # which side of it the fold lies)
             return jax.lax.cond(
                 cross,
                 lambda c: bracket(c, _CROSSING),
-                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), advance, c),
+                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), other, c),
                 c,
             )
 
         def shrink(c):
             h = 0.5 * c.log_step
-            by_speed, target, predictor = plan(c.last, h, c.direction)
-            c = eqx.tree_at(
-                lambda c: (c.log_step, c.target, c.by_speed, c.predictor),
-                c,
-                (h, target, by_speed, predictor),
-            )
+            c = planned(c, c.last, h, c.direction)
+            c = eqx.tree_at(lambda c: c.log_step, c, h)
             return jax.lax.cond(
                 h < h_min,
                 lambda c: finish(c, codes.continuation_failed),
@@ -331,8 +383,22 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
             at_fold = c.phase == _FOLD
 
             def found_fold(c):
-                c = eqx.tree_at(lambda c: c.fold, c, sol)
-                return finish(c, codes.successful)
+                c = record(c, sol, c.approach, False)
+
+                def go_on(c):
+                    # down to the hunting amplitude: continue from the bracket's
+                    # end past the fold (the fold itself has g ~ 0, either sign)
+                    c = planned(c, c.lo, c.log_step, c.direction)
+                    return eqx.tree_at(
+                        lambda c: (c.phase, c.last), c, (_i32(_CONTINUE), c.lo)
+                    )
+
+                return jax.lax.cond(
+                    floor_mode & (c.direction > 0),
+                    go_on,
+                    lambda c: finish(c, codes.successful),
+                    c,
+                )
 
             def found_crossing(c):
                 point = jnp.concatenate([here.u[-1:], here.u[:-1]])
@@ -344,17 +410,9 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
                 def resume(c):
                     # the fold is still ahead: continue from the crossing point
-                    by_speed, target, predictor = plan(here, c.log_step, c.direction)
+                    c = planned(c, here, c.log_step, c.direction)
                     return eqx.tree_at(
-                        lambda c: (
-                            c.phase,
-                            c.last,
-                            c.target,
-                            c.by_speed,
-                            c.predictor,
-                        ),
-                        c,
-                        (_i32(_CONTINUE), here, target, by_speed, predictor),
+                        lambda c: (c.phase, c.last), c, (_i32(_CONTINUE), here)
                     )
 
                 def fold_between(c):
@@ -367,9 +425,9 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     )
                     a = bracket_secant(c.lo, c.hi, _value_of(_FOLD))
                     return eqx.tree_at(
-                        lambda c: (c.target, c.by_speed, c.predictor),
+                        lambda c: (c.target, c.by_speed, c.to_floor, c.predictor),
                         c,
-                        (a, jnp.asarray(False), predict(c.hi, a)),
+                        (a, jnp.asarray(False), jnp.asarray(False), predict(c.hi, a)),
                     )
 
                 passed = jnp.sign(here.g) != jnp.sign(c.last.g)
@@ -406,9 +464,14 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
         direction=jnp.asarray(1.0, dtype),
         target=u_start[0],
         by_speed=jnp.asarray(False),
+        to_floor=jnp.asarray(False),
         predictor=u_start,
         start_amplitude=u_start[0],
         fold=sol0,
+        best_speed=jnp.asarray(jnp.inf, dtype),
+        found=jnp.asarray(False),
+        at_floor=jnp.asarray(False),
+        best_approach=nan_u,
         crossing=nan_u,
         crossing_done=jnp.asarray(False),
         approach=nan_u,

@@ -23,7 +23,7 @@ from .._engine.solution import RESULTS
 from .._misc.custom_types import Array, Bool, Float
 from .._misc.repr import pretty_repr
 from .._periodic.critical import critical_speed
-from .._periodic.critical_result import CriticalSpeed
+from .._periodic.critical_result import CriticalSpeed, FoldSearch
 from .._periodic.hunting_cycle import hunting_cycle
 from .._periodic.orbit import Shooting
 from .._stationary.hopf import boundary_hopf
@@ -162,6 +162,9 @@ class NonlinearCriticalSpeed(_SolvedObjective):
         [`jaxwheel.systems.Vehicle`][]), whose critical speed is meant, with the
         evaluated parameters put in; it needs `start` or `start_speed`. Default: the
         wheelset itself.
+    - `search`: the search's options ([`jaxwheel.FoldSearch`][]); with its
+        `hunting_amplitude` the objective is the lowest speed of the branch's cycles
+        of at least that amplitude, not the first fold met.
 
     **Example:**
 
@@ -179,6 +182,7 @@ class NonlinearCriticalSpeed(_SolvedObjective):
     guess: tuple[float, ...] | None = None
     transient: float = 20.0
     system: Vehicle | None = None
+    search: FoldSearch = FoldSearch()
     name: ClassVar[str] = "critical"
     unit: ClassVar[str] = "m/s"
 
@@ -205,6 +209,7 @@ class NonlinearCriticalSpeed(_SolvedObjective):
             start_speed=self.start_speed,
             guess=guess,
             transient=self.transient,
+            search=self.search,
             hopf=False,
         )
         ok = cs.result == RESULTS.successful

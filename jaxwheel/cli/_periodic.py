@@ -61,6 +61,12 @@ def _run_critical(args) -> int:
     params = _params(args)
     x0 = _state(args.x0)
     _check_transient(args)
+    if not (np.isfinite(args.hunting_amplitude) and args.hunting_amplitude >= 0):
+        from ._common import CommandError
+
+        raise CommandError(
+            f"--hunting-amplitude must be >= 0, got {args.hunting_amplitude:g}."
+        )
     try:
         cs = critical_speed(
             params,
@@ -68,7 +74,9 @@ def _run_critical(args) -> int:
             guess=x0,
             transient=args.transient,
             hopf=not args.no_hopf,
-            search=FoldSearch(shooting=_shooting(args)),
+            search=FoldSearch(
+                hunting_amplitude=args.hunting_amplitude, shooting=_shooting(args)
+            ),
         )
     except (RuntimeError, eqx.EquinoxRuntimeError) as e:
         return _fail("critical-speed", str(e))
@@ -77,6 +85,7 @@ def _run_critical(args) -> int:
     state = np.asarray(cs.state)
     payload = {
         "critical_speed": float(cs.speed),
+        "at_hunting_amplitude": bool(cs.at_hunting_amplitude),
         "hopf_speed": _finite(cs.hopf_speed),
         "state": state.tolist(),
         "period": float(cs.period),
@@ -89,10 +98,16 @@ def _run_critical(args) -> int:
         return 0
     print("Nonlinear critical speed (fold of the hunting-cycle branch)")
     print(f"  critical speed V*    {float(cs.speed):.6f} m/s")
+    if payload["at_hunting_amplitude"]:
+        print(
+            f"                       (the cycle of {1e3 * args.hunting_amplitude:g} mm,"
+            " lower than any fold above it)"
+        )
     if payload["hopf_speed"] is not None:
         print(f"  Hopf speed B(V) = 0  {float(cs.hopf_speed):.6f} m/s")
+    where = "at V*    " if payload["at_hunting_amplitude"] else "at the fold"
     print(
-        f"  cycle at the fold    y = {state[0]:.6e} m, psi = {state[2]:.6e} rad, "
+        f"  cycle {where}    y = {state[0]:.6e} m, psi = {state[2]:.6e} rad, "
         f"psidot = {state[3]:.6e} rad/s (section ydot = 0)"
     )
     print(
@@ -229,7 +244,9 @@ def register(subparsers) -> None:
         description="Simulate to the hunting cycle at --start-speed, continue it "
         "down in amplitude to the fold of the branch (the lowest speed at which "
         "hunting exists), locate the fold by its defining system and report it with "
-        "the cycle there and the Hopf speed B(V) = 0.",
+        "the cycle there and the Hopf speed B(V) = 0. With --hunting-amplitude the "
+        "search goes on through every fold down to a cycle of that amplitude and "
+        "reports the lowest speed of the branch's cycles at least that large.",
     )
     crit.add_argument(
         "--start-speed",
@@ -238,6 +255,14 @@ def register(subparsers) -> None:
         metavar="V",
         help="speed where the hunting cycle is first found by simulation [m/s] "
         "(default: 1.125 times the Hopf speed, 50 m/s at the default parameters)",
+    )
+    crit.add_argument(
+        "--hunting-amplitude",
+        type=float,
+        default=0.0,
+        metavar="A",
+        help="smallest cycle counted as hunting [m, section amplitude of y]; 0 "
+        "(default): the first fold met",
     )
     crit.add_argument("--no-hopf", action="store_true", help="skip B(V) = 0")
     _common(crit)
