@@ -99,17 +99,18 @@ class CriticalSpeed(eqx.Module):
     - `hopf_speed`: the nonsmooth Hopf speed $B(V) = 0$ of the boundary equilibria
         ([`jaxwheel.boundary_hopf`][]), differentiable too; NaN if not found or not
         asked for.
-    - `state`: the section state of the cycle at the fold (the wheelset's
-        $(y, 0, \psi, \dot\psi)$; $n$ states for a system of $n$);
-        `amplitude`: its $y$ there [m]; `period`: its period [s];
-        `map_multipliers`: its return-map multipliers (one is 1; $n - 1$ of them);
+    - `state`: the section state of the cycle at the fold, or at the hunting
+        amplitude (the wheelset's $(y, 0, \psi, \dot\psi)$; $n$ states for a system
+        of $n$); `amplitude`: its $y$ there [m]; `period`: its period [s];
+        `map_multipliers`: its return-map multipliers ($n - 1$ of them; one is 1 at
+        a fold);
         `stick_time`: its total stick time per period [s]. These carry no
         derivatives.
     - `crossing_sliding_speed`, `crossing_sliding_state`: where the stick segments of
         the hunting cycle appeared on the way down (NaN if none did).
     - `approach_speed`, `approach_point`: a cycle of the branch just above the fold
-        (its $n - 1$ section coordinates), a warm start for nearby parameters
-        (`start=`).
+        (or the hunting amplitude's cycle; its $n - 1$ section coordinates), a warm
+        start for nearby parameters (`start=`).
     - `num_points`: continuation points; `evaluations`: integrations of a period.
     - `result`: a [`jaxwheel.RESULTS`][].
 

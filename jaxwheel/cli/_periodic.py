@@ -261,8 +261,8 @@ def register(subparsers) -> None:
         type=float,
         default=0.0,
         metavar="A",
-        help="smallest cycle counted as hunting [m, section amplitude of y]; 0 "
-        "(default): the first fold met",
+        help="smallest cycle counted as hunting [m, section amplitude of y]; 0: "
+        "the first fold met",
     )
     crit.add_argument("--no-hopf", action="store_true", help="skip B(V) = 0")
     _common(crit)
