@@ -28,7 +28,8 @@ in $a$ (geometric steps, each corrected by the same Newton, predicted along the
 tangent) until $g$ changes sign. The crossing-sliding point on the way (the signed
 arrival margin $\min(sR - F_s)/F_s$ through zero: stick segments appear) is located
 the same way. Where the branch reaches a small amplitude without turning, there is no
-fold (a supercritical Hopf point): the result says so with a code and NaN.
+fold (a supercritical Hopf point): the result says so with a code and NaN (unless a
+hunting amplitude is set, below).
 
 **A hunting amplitude.** The first fold met is the lowest speed of the branch only
 where the branch turns once. A branch may fold twice (an S), or go on below its first
@@ -118,7 +119,8 @@ def _float_outputs(c: _Carry, params):
     u = jnp.where(ok, fold.u, nan)
     ev = fold.eval
     # the recorded fold's (or floor cycle's) approach point, else the last point
-    approach = jnp.where(jnp.isfinite(c.best_approach[0]), c.best_approach, c.approach)
+    recorded = ok & jnp.isfinite(c.best_approach[0])
+    approach = jnp.where(recorded, c.best_approach, c.approach)
     m = u.shape[0] - 1  # section coordinates
     multipliers = jnp.linalg.eigvals(ev.jacobian[:, :m] + jnp.eye(m, dtype=u.dtype))
     multipliers = multipliers[jnp.argsort(-jnp.abs(multipliers))]
@@ -281,7 +283,7 @@ def critical_speed(
     [`jaxwheel.periodic_orbit`][]), polished by Newton's method and
     continued down in amplitude until the branch turns; the fold is then located by
     its defining system (module docstring). With `start` (a result for nearby
-    parameters) the search starts from its cycle just above the fold, at that
+    parameters) the search starts from its cycle just above its result, at that
     amplitude, instead.
 
     Everything runs in JAX: `jax.jit`, `jax.vmap` over stacked parameters (a lane

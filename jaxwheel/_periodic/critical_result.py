@@ -109,8 +109,8 @@ class CriticalSpeed(eqx.Module):
     - `crossing_sliding_speed`, `crossing_sliding_state`: where the stick segments of
         the hunting cycle appeared on the way down (NaN if none did).
     - `approach_speed`, `approach_point`: a cycle of the branch just above the fold
-        (or the hunting amplitude's cycle; its $n - 1$ section coordinates), a warm
-        start for nearby parameters (`start=`).
+        (or above the hunting amplitude's cycle: the last point before it; its
+        $n - 1$ section coordinates), a warm start for nearby parameters (`start=`).
     - `num_points`: continuation points; `evaluations`: integrations of a period.
     - `result`: a [`jaxwheel.RESULTS`][].
 

@@ -1,8 +1,10 @@
 r"""The search for the fold of the cycle branch behind `jaxwheel.critical_speed`, in
 JAX: one `lax.while_loop` that starts on the branch above the Hopf speed, continues
 it by pseudo-arclength steps (each corrected by the damped Newton of
-`jaxwheel._periodic.shooting`) and stops at the fold or at a crossing-sliding point
-(the method is in the notes of `jaxwheel._periodic.critical`)."""
+`jaxwheel._periodic.shooting`), locates the crossing-sliding point on the way and stops
+at the first fold, or, with a hunting amplitude, at the cycle of that amplitude with
+the lowest fold met above it (the method is in the notes of
+`jaxwheel._periodic.critical`)."""
 
 from collections.abc import Callable
 
@@ -53,7 +55,7 @@ class _Carry(eqx.Module):
     start_amplitude: Array
     fold: NewtonSolution  # the fold, or the lowest point of the branch so far
     best_speed: Array  # its parameter (inf before one is recorded)
-    found: Array  # a fold recorded above the hunting amplitude
+    found: Array  # a fold (or the floor's cycle) recorded as the lowest point
     at_floor: Array  # the result is the cycle at the hunting amplitude
     best_approach: Array  # the approach point of the recorded fold (NaN if none)
     crossing: Array  # (mu, z) of the crossing-sliding point, NaN if none
@@ -129,7 +131,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
         steep = jnp.abs(b.g) * jnp.abs(b.u[0]) > alg.steep * scale
         a = step(b, h, direction)
         # a step down past the hunting amplitude ends on it
-        to_floor = (~steep) & (direction > 0) & (a < floor) & (b.u[0] > floor)
+        to_floor = (~steep) & (direction > 0) & (a < floor) & (b.u[0] >= floor)
         a = jnp.where(to_floor, floor, a)
         mu = b.u[-1] - 0.05 * scale * jnp.minimum(1.0, h / h_first)
         by_mu = b.u + b.tangent * ((mu - b.u[-1]) / b.g)
@@ -160,7 +162,10 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
         return eqx.tree_at(lambda c: c.result, c, _i32(ok))
 
     def record(c: _Carry, sol, approach, floor_point) -> _Carry:
-        lower = sol.u[-1] < c.best_speed
+        # a point below the floor never counts (1e-9: the floor's own cycle, held
+        # at the floor to rounding)
+        above = (~floor_mode) | (sol.u[0] >= floor * (1 - 1e-9))
+        lower = (sol.u[-1] < c.best_speed) & above
         new = eqx.tree_at(
             lambda c: (c.fold, c.best_speed, c.found, c.at_floor, c.best_approach),
             c,
@@ -224,7 +229,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                 ok, lambda c: c, lambda c: finish(c, codes.start_failed), c
             )
             return jax.lax.cond(
-                ok & (here.u[0] < floor),
+                ok & floor_mode & (here.u[0] < floor),
                 lambda c: finish(c, codes.below_hunting_amplitude),
                 lambda c: c,
                 c,
@@ -275,6 +280,8 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     c,
                     (here, h, c.points + 1, here.u),
                 )
+                # with a hunting amplitude the floor ends the search, not this
+                small = small & ~floor_mode
                 c = jax.lax.cond(
                     small, lambda c: finish_end(c, codes.no_fold), lambda c: c, c
                 )
@@ -293,21 +300,33 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
             def dipped(c):
                 # a step in the parameter took the amplitude below the floor: back
-                # to the floor, predicted on the chord
+                # to the floor, predicted on the chord, going down (the step's own
+                # turn of direction, if any, is discarded with it)
                 t = (floor - c.last.u[0]) / (here.u[0] - c.last.u[0])
                 return eqx.tree_at(
-                    lambda c: (c.target, c.by_speed, c.to_floor, c.predictor),
+                    lambda c: (
+                        c.target,
+                        c.by_speed,
+                        c.to_floor,
+                        c.predictor,
+                        c.direction,
+                    ),
                     c,
                     (
                         floor,
                         jnp.asarray(False),
                         jnp.asarray(True),
                         c.last.u + t * (here.u - c.last.u),
+                        jnp.asarray(1.0, dtype),
                     ),
                 )
 
             def other(c):
+                # (a step in the parameter whose amplitude dips below the floor
+                # and rises above it again within the step is not seen: its ends
+                # are both above)
                 below = c.by_speed & (here.u[0] < floor) & (c.last.u[0] >= floor)
+                below = below & floor_mode
                 return jax.lax.cond(
                     c.to_floor,
                     at_floor,
@@ -387,10 +406,13 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
                 def go_on(c):
                     # down to the hunting amplitude: continue from the bracket's
-                    # end past the fold (the fold itself has g ~ 0, either sign)
+                    # end past the fold (the fold itself has g ~ 0, either sign);
+                    # it is also the approach point of a fold found next
                     c = planned(c, c.lo, c.log_step, c.direction)
                     return eqx.tree_at(
-                        lambda c: (c.phase, c.last), c, (_i32(_CONTINUE), c.lo)
+                        lambda c: (c.phase, c.last, c.approach),
+                        c,
+                        (_i32(_CONTINUE), c.lo, c.lo.u),
                     )
 
                 return jax.lax.cond(
