@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jaxtyping import Array
+from test_periodic import radial
 
 import jaxwheel as jw
 
@@ -43,46 +43,15 @@ def test_default_critical_speed(default):
     assert float(default.approach_speed) > float(default.speed)
 
 
-class Quartic(jw.AbstractFilippovSystem):
-    r"""$\dot r = r(\mu + c_1\rho + c_2\rho^2 + c_3\rho^3 + c_4\rho^4)$, $\rho = r^2$,
-    $\dot\theta = -\omega$, two decaying idle states, no friction: cycles
-    $\mu = f(\rho) = -(c_1\rho + \dots + c_4\rho^4)$, period $2\pi/\omega$. With
-    $c = (1, -1, 0, 0)$ it is the Bautin normal form; with $c = (1.62, -10.72, 18.8,
-    -10)$, $f'(\rho) = 40(\rho - 0.1)(\rho - 0.5)(\rho - 0.81)$: going down from
-    $r = 1$ the branch folds at $r = 0.9$ ($\mu = 0.0347733$), turns back at
-    $r = \sqrt{0.5}$ and folds again, lower, at $r = \sqrt{0.1}$ ($\mu = -0.0726$).
-    One class for both, so that the tests share one compiled search."""
-
-    mu: Array
-    c1: Array
-    c2: Array
-    c3: Array
-    c4: Array
-    omega: Array
-    stick_bound: Array
-
-    def field(self, x, mode):
-        x1, x2, x3, x4 = x
-        rho = x1 * x1 + x2 * x2
-        inner = self.c2 + rho * (self.c3 + rho * self.c4)
-        g = self.mu + rho * (self.c1 + rho * inner)
-        s = jnp.abs(mode)
-        w = self.omega
-        return (s * (g * x1 + w * x2), s * (g * x2 - w * x1), -x3, -3 * x4)
-
-    def switching_force(self, x):
-        return self.omega * x[0]
-
-
 def _f(rho):
     return 10 * rho**4 - 18.8 * rho**3 + 10.72 * rho**2 - 1.62 * rho
 
 
-def quartic(*values):
-    return Quartic(*(jnp.asarray(v, dtype=float) for v in values))
-
-
-QUARTIC = quartic(0.3, 1.62, -10.72, 18.8, -10.0, 1.0, 0.0)
+# the radial normal form whose branch folds twice (test_periodic.RadialNormalForm):
+# f'(rho) = 40 (rho - 0.1)(rho - 0.5)(rho - 0.81); going down from r = 1 the branch
+# folds at r = 0.9 (mu = 0.0347733), turns back at r = sqrt(0.5) and folds again,
+# lower, at r = sqrt(0.1) (mu = -0.0726)
+QUARTIC = radial(0.3, 1.62, -10.72, 18.8, -10.0)
 
 
 def _mu(system):
@@ -103,7 +72,7 @@ def _quartic_speed(system, h=0.0, start=0.3, guess=0.99):
 def test_bautin_fold_closed_form():
     # r' = r(mu + r^2 - r^4): cycles r^2 = (1 +- sqrt(1 + 4 mu))/2 fold at
     # mu = -1/4, r = 1/sqrt(2); the search starts on the stable cycle r = 1 at mu = 0
-    system = quartic(0.0, 1.0, -1.0, 0.0, 0.0, 1.0, 0.0)
+    system = radial(0.0, 1.0, -1.0)
     cs = _quartic_speed(system, start=0.0, guess=0.9)
     assert cs.result == SUCCESS
     # the fold's speed is quadratic in the amplitude error: both to 1e-8
@@ -243,7 +212,7 @@ def test_bad_input():
     with pytest.raises(ValueError, match="guess"):
         jw.critical_speed(P, guess=[0.01, 0.0])
     with pytest.raises(ValueError, match="start_speed"):
-        jw.critical_speed(quartic(0.0, 1.0, -1.0, 0.0, 0.0, 1.0, 0.0), where=_mu)
+        jw.critical_speed(radial(0.0, 1.0, -1.0), where=_mu)
     with pytest.raises(ValueError, match="min_amplitude"):
         jw.FoldSearch(min_amplitude=2.0)
     with pytest.raises(ValueError, match="speed"):

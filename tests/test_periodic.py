@@ -33,37 +33,44 @@ Z55 = np.array([0.02622818, 0.00489282, -0.51870281])
 Z4448 = np.array([0.00225155, 0.00016412, -0.04354899])
 
 
-class Bautin(jw.AbstractFilippovSystem):
-    r"""$\dot r = r(\mu + c r^2 + d r^4)$, $\dot\theta = -\omega$ in $(x_1, x_2)$, and
-    $\dot x_3 = -x_3$, $\dot x_4 = -3x_4$; no friction ($F_s = 0$), so every arrival
-    on $\{x_2 = 0\}$ crosses. The section $\{x_2 = 0, x_1 \ge 0\}$ is reached from
-    $x_2 > 0$ once per turn, $T = 2\pi/\omega$."""
+class RadialNormalForm(jw.AbstractFilippovSystem):
+    r"""$\dot r = r(\mu + c_1\rho + c_2\rho^2 + c_3\rho^3 + c_4\rho^4)$, $\rho = r^2$,
+    $\dot\theta = -\omega$ in $(x_1, x_2)$, and $\dot x_3 = -x_3$, $\dot x_4 = -3x_4$;
+    no friction ($F_s = 0$), so every arrival on $\{x_2 = 0\}$ crosses. Its cycles
+    are the circles $\mu = -(c_1\rho + \dots + c_4\rho^4)$, reached on the section
+    $\{x_2 = 0, x_1 \ge 0\}$ from $x_2 > 0$ once per turn, $T = 2\pi/\omega$. With
+    $c_3 = c_4 = 0$ it is the Stuart-Landau ($c_2 = 0$) and the Bautin normal form;
+    one class for all, so that the tests share its compiled kernels."""
 
     mu: Array
-    c: Array
-    d: Array
+    c1: Array
+    c2: Array
+    c3: Array
+    c4: Array
     omega: Array
     stick_bound: Array
 
     def field(self, x, mode):
         x1, x2, x3, x4 = x
         rho = x1 * x1 + x2 * x2
-        g = self.mu + self.c * rho + self.d * rho * rho
+        inner = self.c2 + rho * (self.c3 + rho * self.c4)
+        g = self.mu + rho * (self.c1 + rho * inner)
         s = jnp.abs(mode)
-        return (
-            s * (g * x1 + self.omega * x2),
-            s * (g * x2 - self.omega * x1),
-            -x3,
-            -3 * x4,
-        )
+        w = self.omega
+        return (s * (g * x1 + w * x2), s * (g * x2 - w * x1), -x3, -3 * x4)
 
     def switching_force(self, x):
         return self.omega * x[0]
 
 
-def bautin(mu, c, d):
+def radial(mu, c1, c2, c3=0.0, c4=0.0):
     f = lambda v: jnp.asarray(v, dtype=float)  # noqa: E731
-    return Bautin(mu=f(mu), c=f(c), d=f(d), omega=f(1.0), stick_bound=f(0.0))
+    return RadialNormalForm(*(f(v) for v in (mu, c1, c2, c3, c4, 1.0, 0.0)))
+
+
+def bautin(mu, c, d):
+    r"""$\dot r = r(\mu + c r^2 + d r^4)$."""
+    return radial(mu, c, d)
 
 
 def brute_force(speed, x0, t1):
@@ -131,7 +138,7 @@ def test_stuart_landau_and_bautin_fold_closed_forms():
     assert int(by_name.special_kind[k - 1]) == SpecialPoint.FOLD
     assert float(by_name.special_parameter[k - 1]) == float(fold.parameter)
     np.testing.assert_array_equal(by_name.states[:, :, [0, 2, 3]], by_name.points)
-    with pytest.raises(ValueError, match="'nu' is not a field of Bautin"):
+    with pytest.raises(ValueError, match="'nu' is not a field of RadialNormalForm"):
         continue_cycles(orbit, where="nu")
 
 
