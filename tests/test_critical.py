@@ -282,7 +282,8 @@ def test_hunting_amplitude_on_an_s_shaped_branch():
         assert bool(cs.at_hunting_amplitude) == floor, h
         # the warm start's approach point lies on the branch above the result
         assert float(cs.approach_point[0]) > float(cs.amplitude), h
-    # the hunting amplitude is a traced number: a new value does not recompile
+    # the hunting amplitude is a traced number: a new value does not recompile (0,
+    # the first fold alone, is a kernel of its own)
     from jaxwheel._periodic.critical import _critical_speed
 
     size = _critical_speed._cached._cache_size()

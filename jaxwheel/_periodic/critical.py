@@ -164,7 +164,7 @@ def _speed_tangent(out, params, dparams, where, k, sh: Shooting, hold=()):
     return jnp.where(ok, x[-1], 0.0)
 
 
-def _fold(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
+def _fold(params, where, u_start, warm, k, alg: FoldSearch, hold=(), floor_mode=False):
     """The search with the implicit derivative of the speed (module docstring);
     `u_start` and `warm` are not differentiated."""
 
@@ -175,7 +175,8 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
     @jax.custom_jvp
     def fold(p, u_start, warm, options):
         alg = eqx.combine(options, static)
-        return _float_outputs(_search(p, where, u_start, warm, k, alg, hold), p)
+        c = _search(p, where, u_start, warm, k, alg, hold, floor_mode)
+        return _float_outputs(c, p)
 
     @fold.defjvp
     def _jvp(primals, tangents):
@@ -200,7 +201,7 @@ def _fold(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
 @analysis_jit
 def _critical_speed(
-    params, where, start_speed, guess, transient, start, alg, hopf, hold=()
+    params, where, start_speed, guess, transient, start, alg, hopf, hold=(), floor=False
 ):
     wheelset = isinstance(params, WheelsetParams)
     nan = jnp.asarray(jnp.nan)
@@ -239,7 +240,7 @@ def _critical_speed(
     u_start = jax.lax.stop_gradient(u_start)
     # a start that never reached the section: Newton fails there, with a code
     u_start = jnp.where(jnp.all(jnp.isfinite(u_start)), u_start, 0.0)
-    out = _fold(params, where, u_start, warm, 1, alg, hold)
+    out = _fold(params, where, u_start, warm, 1, alg, hold, floor)
     result = out["result"]
     if start_speed is not None and wheelset and start is None:
         failed = ~jnp.isfinite(jnp.asarray(start_speed))
@@ -389,4 +390,6 @@ def critical_speed(
         traced_numbers(search),
         jnp.asarray(bool(hopf)),
         hold,
+        # the loop that goes on past the folds is its own (larger) kernel
+        bool(float(search.hunting_amplitude) > 0),
     )

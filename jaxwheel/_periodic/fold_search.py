@@ -82,10 +82,14 @@ def _value_of(phase):
     return lambda b: b.margin
 
 
-def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
+def _search(
+    params, where, u_start, warm, k, alg: FoldSearch, hold=(), floor_mode=False
+):
     """The search loop (module docstring of `jaxwheel._periodic.critical`): one Newton
     solve per iteration; the section coordinates `hold` stay at their start
-    values."""
+    values. `floor_mode` (static: `alg.hunting_amplitude > 0`) builds the loop that
+    goes on through the folds down to the hunting amplitude; without it the loop is
+    the first fold's alone (a smaller kernel: 4-5 s less to compile)."""
     sh = alg.shooting
     dtype = u_start.dtype
     size = u_start.shape[0]  # the section coordinates and the parameter
@@ -104,7 +108,6 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
     h_max = -jnp.log(jnp.asarray(alg.max_ratio, dtype))
     h_first = -jnp.log(jnp.asarray(alg.ratio, dtype))
     floor = jnp.asarray(alg.hunting_amplitude, dtype)
-    floor_mode = floor > 0
 
     def cond(c: _Carry):
         return c.phase != _DONE
@@ -130,9 +133,11 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
         scale = jnp.maximum(jnp.abs(b.u[-1]), 1.0)
         steep = jnp.abs(b.g) * jnp.abs(b.u[0]) > alg.steep * scale
         a = step(b, h, direction)
-        # a step down past the hunting amplitude ends on it
-        to_floor = (~steep) & (direction > 0) & (a < floor) & (b.u[0] >= floor)
-        a = jnp.where(to_floor, floor, a)
+        to_floor = jnp.asarray(False)
+        if floor_mode:
+            # a step down past the hunting amplitude ends on it
+            to_floor = (~steep) & (direction > 0) & (a < floor) & (b.u[0] >= floor)
+            a = jnp.where(to_floor, floor, a)
         mu = b.u[-1] - 0.05 * scale * jnp.minimum(1.0, h / h_first)
         by_mu = b.u + b.tangent * ((mu - b.u[-1]) / b.g)
         return (
@@ -164,8 +169,9 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
     def record(c: _Carry, sol, approach, floor_point) -> _Carry:
         # a point below the floor never counts (1e-9: the floor's own cycle, held
         # at the floor to rounding)
-        above = (~floor_mode) | (sol.u[0] >= floor * (1 - 1e-9))
-        lower = (sol.u[-1] < c.best_speed) & above
+        lower = sol.u[-1] < c.best_speed
+        if floor_mode:
+            lower = lower & (sol.u[0] >= floor * (1 - 1e-9))
         new = eqx.tree_at(
             lambda c: (c.fold, c.best_speed, c.found, c.at_floor, c.best_approach),
             c,
@@ -228,8 +234,10 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
             c = jax.lax.cond(
                 ok, lambda c: c, lambda c: finish(c, codes.start_failed), c
             )
+            if not floor_mode:
+                return c
             return jax.lax.cond(
-                ok & floor_mode & (here.u[0] < floor),
+                ok & (here.u[0] < floor),
                 lambda c: finish(c, codes.below_hunting_amplitude),
                 lambda c: c,
                 c,
@@ -280,11 +288,10 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     c,
                     (here, h, c.points + 1, here.u),
                 )
-                # with a hunting amplitude the floor ends the search, not this
-                small = small & ~floor_mode
-                c = jax.lax.cond(
-                    small, lambda c: finish_end(c, codes.no_fold), lambda c: c, c
-                )
+                if not floor_mode:  # with one, the floor ends the search
+                    c = jax.lax.cond(
+                        small, lambda c: finish(c, codes.no_fold), lambda c: c, c
+                    )
                 return jax.lax.cond(
                     c.points >= alg.max_points,
                     lambda c: finish(c, codes.max_points_reached),
@@ -326,7 +333,6 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                 # and rises above it again within the step is not seen: its ends
                 # are both above)
                 below = c.by_speed & (here.u[0] < floor) & (c.last.u[0] >= floor)
-                below = below & floor_mode
                 return jax.lax.cond(
                     c.to_floor,
                     at_floor,
@@ -336,10 +342,11 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
 
             # both in one step: the crossing first (its location then tells on
             # which side of it the fold lies)
+            rest = other if floor_mode else advance
             return jax.lax.cond(
                 cross,
                 lambda c: bracket(c, _CROSSING),
-                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), other, c),
+                lambda c: jax.lax.cond(fold, lambda c: bracket(c, _FOLD), rest, c),
                 c,
             )
 
@@ -402,6 +409,9 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
             at_fold = c.phase == _FOLD
 
             def found_fold(c):
+                if not floor_mode:
+                    c = eqx.tree_at(lambda c: c.fold, c, sol)
+                    return finish(c, codes.successful)
                 c = record(c, sol, c.approach, False)
 
                 def go_on(c):
@@ -416,7 +426,7 @@ def _search(params, where, u_start, warm, k, alg: FoldSearch, hold=()):
                     )
 
                 return jax.lax.cond(
-                    floor_mode & (c.direction > 0),
+                    c.direction > 0,
                     go_on,
                     lambda c: finish(c, codes.successful),
                     c,
