@@ -55,7 +55,6 @@ class _Carry(eqx.Module):
     start_amplitude: Array
     fold: NewtonSolution  # the fold, or the lowest point of the branch so far
     best_speed: Array  # its parameter (inf before one is recorded)
-    found: Array  # a fold (or the floor's cycle) recorded as the lowest point
     at_floor: Array  # the result is the cycle at the hunting amplitude
     best_approach: Array  # the approach point of the recorded fold (NaN if none)
     crossing: Array  # (mu, z) of the crossing-sliding point, NaN if none
@@ -163,7 +162,8 @@ def _search(
         # the branch ends (small amplitude, the floor): a success where a fold or
         # the floor's cycle was recorded on the way
         c = finish(c, code)
-        ok = jnp.where(c.found, RESULTS.successful._value, code._value)
+        found = jnp.isfinite(c.best_speed)
+        ok = jnp.where(found, RESULTS.successful._value, code._value)
         return eqx.tree_at(lambda c: c.result, c, _i32(ok))
 
     def record(c: _Carry, sol, approach, floor_point) -> _Carry:
@@ -173,9 +173,9 @@ def _search(
         if floor_mode:
             lower = lower & (sol.u[0] >= floor * (1 - 1e-9))
         new = eqx.tree_at(
-            lambda c: (c.fold, c.best_speed, c.found, c.at_floor, c.best_approach),
+            lambda c: (c.fold, c.best_speed, c.at_floor, c.best_approach),
             c,
-            (sol, sol.u[-1], jnp.asarray(True), jnp.asarray(floor_point), approach),
+            (sol, sol.u[-1], jnp.asarray(floor_point), approach),
         )
         return jax.tree.map(lambda x, y: jnp.where(lower, x, y), new, c)
 
@@ -501,7 +501,6 @@ def _search(
         start_amplitude=u_start[0],
         fold=sol0,
         best_speed=jnp.asarray(jnp.inf, dtype),
-        found=jnp.asarray(False),
         at_floor=jnp.asarray(False),
         best_approach=nan_u,
         crossing=nan_u,
