@@ -106,6 +106,7 @@ MODULE_AREAS = {
     "jaxwheel._comfort.sperling": "Ride comfort",
     "jaxwheel._comfort.vehicle": "Ride comfort",
     "jaxwheel._systems.vehicle": "Dry-friction systems",
+    "jaxwheel._systems.flange": "Dry-friction systems",
     "jaxwheel._track.spectra": "Track irregularity",
     "jaxwheel._track.irregularity": "Track irregularity",
     "jaxwheel._engine.friction_system": "Dry-friction systems",

@@ -40,6 +40,7 @@ __all__ = [
     "default_params",
     "creep_forces",
     "friction_magnitude",
+    "flange_force",
     "rhs",
     "lateral_force",
     "decide_mode",
@@ -80,6 +81,11 @@ class Params:
     F_static: float = 1200.0
     F_kinetic: float = 1000.0
     V: float = 50.0
+    # the flange (off with k0 = 0): a dead band of half-width delta, stiffness k0,
+    # smoothed over eps (softplus), as docs/model.md states it
+    flange_k0: float = 0.0
+    flange_delta: float = 0.0091
+    flange_eps: float = 1e-4
 
     def replace(self, **changes: float) -> Params:
         """Return a copy with some fields overridden."""
@@ -133,6 +139,19 @@ def friction_magnitude(ydot: float, p: Params) -> float:
     return p.F_kinetic + (p.F_static - p.F_kinetic) * sech
 
 
+def _softplus(x: float) -> float:
+    # log(1 + e^x) without overflow
+    return max(x, 0.0) + math.log1p(math.exp(-abs(x)))
+
+
+def flange_force(y: float, p: Params) -> float:
+    """``F_T(y) = k0 eps [softplus((y - delta)/eps) - softplus((-y - delta)/eps)]``."""
+    if p.flange_k0 == 0.0:
+        return 0.0
+    e, d = p.flange_eps, p.flange_delta
+    return p.flange_k0 * e * (_softplus((y - d) / e) - _softplus((-y - d) / e))
+
+
 def _derivs(x: np.ndarray, mode: int, p: Params) -> list[float]:
     # Python floats: scalar arithmetic on them is cheaper than on numpy scalars.
     y, ydot, psi, psidot = np.asarray(x, dtype=float).tolist()
@@ -141,7 +160,7 @@ def _derivs(x: np.ndarray, mode: int, p: Params) -> list[float]:
         return [0.0, 0.0, psidot, -2.0 * p.a * fx / p.I]
     fx, fy = creep_forces(p.a * psidot / p.V + p.lam * y / p.r0, ydot / p.V - psi, p)
     friction = mode * friction_magnitude(ydot, p)
-    yddot = (-2.0 * fy - 2.0 * p.Ks * y - friction) / p.m
+    yddot = (-2.0 * fy - 2.0 * p.Ks * y - flange_force(y, p) - friction) / p.m
     return [ydot, yddot, psidot, -2.0 * p.a * fx / p.I]
 
 
@@ -157,12 +176,12 @@ def rhs(t: float, x, mode: int, p: Params | dict | None = None) -> np.ndarray:
 
 
 def lateral_force(x, p: Params | dict | None = None) -> float:
-    """``R = 2 F_y + 2 Ks y`` evaluated at ``ydot = 0`` (all lateral forces but
-    friction on ``Sigma``)."""
+    """``R = 2 F_y + 2 Ks y + F_T(y)`` evaluated at ``ydot = 0`` (all lateral forces
+    but friction on ``Sigma``)."""
     p = _as_params(p)
     y, _, psi, psidot = (float(v) for v in x)
     _, fy = creep_forces(p.a * psidot / p.V + p.lam * y / p.r0, -psi, p)
-    return 2.0 * fy + 2.0 * p.Ks * y
+    return 2.0 * fy + 2.0 * p.Ks * y + flange_force(y, p)
 
 
 def decide_mode(x, p: Params | dict | None = None) -> int:

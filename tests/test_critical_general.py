@@ -197,3 +197,47 @@ def test_vehicle_hunts_below_its_first_fold(vehicle):
     low = jw.critical_speed(car, start=vehicle, hopf=False, search=search)
     assert low.result == SUCCESS and bool(low.at_hunting_amplitude)
     assert abs(float(low.speed) - 61.1747) < 1e-4
+
+
+@pytest.mark.slow  # ~2.5 min: searches with a flange, two simulations, two starts
+def test_flange_makes_the_vehicle_critical_speed_one_branch(vehicle):
+    # Without a flange the default vehicle's cycles from 80 m/s are another branch
+    # (63 mm at its fold, 66.8934 m/s) than those from 75 m/s (14 mm, 64.9360):
+    # which fold is found depends on the start. `cold_starts` takes the lowest of
+    # several searches. With the flange (clearance 9.1 mm) the cycles stay near
+    # 9-12 mm and both starts meet one fold (measured 64.97862 m/s at 8.63 mm,
+    # 43 and 49 evaluations, against 98 and 302 without).
+    assert abs(float(vehicle.speed) - 64.935978) < 1e-5
+    high = jw.critical_speed(_car(), start_speed=80.0, hopf=False)
+    assert abs(float(high.speed) - 66.8934) < 1e-4 and float(high.amplitude) > 0.05
+    lowest = jw.NonlinearCriticalSpeed(
+        system=_car(), start_speed=80.0, cold_starts=(75.0, 80.0)
+    )
+    # the min over the searches: the 75 m/s one, to the vmapped search's rounding
+    value = float(lowest(jw.WheelsetParams()))
+    assert abs(value - float(vehicle.speed)) < 1e-9, value
+    with pytest.raises(ValueError, match="cold_starts"):
+        jw.NonlinearCriticalSpeed(cold_starts=(80.0, -1.0))
+
+    flanged = jw.systems.Vehicle(jw.WheelsetParams(), flange=jw.systems.Flange())
+    cs = jw.critical_speed(flanged, start_speed=80.0, hopf=False)
+    assert cs.result == SUCCESS
+    assert abs(float(cs.speed) - 64.97862) < 1e-5
+    assert abs(float(cs.amplitude) - 8.628e-3) < 1e-5
+    assert np.min(np.abs(np.asarray(cs.map_multipliers) - 1)) < 1e-6
+    other = jw.critical_speed(flanged, start_speed=75.0, hopf=False)
+    assert abs(float(other.speed) - float(cs.speed)) < 1e-6
+    # independent: simulations from the fold's cycle 0.2 m/s above and below.
+    # Measured peaks over 50-60 s: 9.15 mm above (hunting, in flange contact),
+    # 0.84 mm below (decayed from the 8.6 mm start)
+    ts = jnp.linspace(50.0, 60.0, 2001)
+    peak = []
+    for dv in (0.2, -0.2):
+        moved = jw.systems.Vehicle(
+            jw.WheelsetParams(speed=float(cs.speed) + dv), flange=jw.systems.Flange()
+        )
+        traj = jw.simulate(moved, cs.state, 60.0, ts=ts)
+        peak.append(float(jnp.max(jnp.abs(traj.ys[:, 0]))))
+    above, below = peak
+    assert above > 0.0091, peak
+    assert below < 0.002, peak

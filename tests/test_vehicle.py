@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy_reference as sr
 
 import jaxwheel as jw
 
@@ -28,6 +29,58 @@ def test_vehicle_with_its_body_held_on_a_perfect_track_is_the_seed_wheelset():
     np.testing.assert_allclose(sec.points[:, :4], seed.points, rtol=0, atol=1e-8)
     np.testing.assert_allclose(sec.times, seed.times, rtol=0, atol=1e-8)
     np.testing.assert_array_equal(sec.points[:, 4], 0.0)
+
+
+def test_flange_force_is_the_dead_band_spring_smoothed():
+    # against the closed forms of the Flange docstring: the dead band F_0, the
+    # bound |F_T - F_0| <= k0 eps ln 2 reached at |u| = delta, the exponential
+    # approach away from the kinks, the slopes; and the independent numpy version
+    k0, delta, eps = 1.46e7, 0.0091, 1e-4
+    flange = jw.systems.Flange()
+    u = np.linspace(-0.02, 0.02, 4001)
+    f = np.asarray(flange(u))
+    dead_band = k0 * np.sign(u) * np.maximum(np.abs(u) - delta, 0.0)
+    gap = np.abs(f - dead_band)
+    assert gap.max() <= k0 * eps * np.log(2) * (1 + 1e-12)
+    np.testing.assert_allclose(
+        flange(jnp.array([delta, -delta])),
+        k0 * eps * np.log(2) * np.array([1, -1]),
+        rtol=1e-12,
+    )
+    d = np.abs(np.abs(u) - delta)
+    far = d > 5 * eps
+    roundoff = 1e-9  # N: k0 |u| ~ 1.5e5 N carries 3e-11 N of rounding
+    assert np.all(gap[far] <= k0 * eps * np.exp(-d[far] / eps) + roundoff)
+    np.testing.assert_array_equal(flange(-u), -f)  # odd
+    ref = sr.default_params(flange_k0=k0)
+    np.testing.assert_allclose(
+        f, [sr.flange_force(x, ref) for x in u], rtol=1e-12, atol=1e-9
+    )
+    slope = jax.vmap(jax.grad(flange))(jnp.array([0.0, delta, 0.015]))
+    np.testing.assert_allclose(slope, [0.0, k0 / 2, k0], rtol=1e-12, atol=1e-20)
+    with pytest.raises(ValueError, match="clearance"):
+        jw.systems.Flange(clearance=-0.001)
+
+
+def test_vehicle_with_a_flange_against_the_scipy_reference():
+    # body held, no yaw stiffness, perfect track: the seed's wheelset with the
+    # flange, against scipy's hybrid integrator of the same equations (DOP853 at
+    # 1e-12). At 70 m/s the seed's motion reaches y = 22 mm; the flange holds the
+    # cycle at 12.04 mm. Measured agreement 2.4e-10 (points) and 5e-10 s (times)
+    # at rtol = atol = 1e-10 after 5 s: bound 1e-8
+    p = jw.WheelsetParams(speed=70.0)
+    car = jw.systems.Vehicle(
+        p, body_fixed=True, yaw_stiffness=0.0, flange=jw.systems.Flange()
+    )
+    x0 = np.array([0.01, 0.0, 0.0, 0.0])
+    tol = dict(rtol=1e-10, atol=1e-10)
+    sec = jw.poincare(car, np.r_[x0, 0.0, 0.0], transient=5.0, n_points=4, **tol)
+    points, times, _ = sr.section_points(
+        70.0, x0, 5.0, 4, p=sr.default_params(V=70.0, flange_k0=1.46e7)
+    )
+    np.testing.assert_allclose(sec.points[:, :4], points, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(sec.times, times, rtol=0, atol=1e-8)
+    assert np.all(sec.points[:, 0] > 0.0091 + 2e-3)  # in flange contact
 
 
 def test_body_acceleration_matches_a_difference_of_the_body_velocity():

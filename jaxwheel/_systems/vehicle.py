@@ -14,6 +14,7 @@ from .._wheelset.contact import creep_forces_parts
 from .._wheelset.friction import friction_magnitude
 from .._wheelset.params import WheelsetParams
 from .converters import _positive, _scalar
+from .flange import Flange
 
 
 class Vehicle(AbstractDryFrictionSystem):
@@ -25,9 +26,11 @@ class Vehicle(AbstractDryFrictionSystem):
     $y - y_c$ (one contact, sliding with $\dot y - \dot y_c$, friction law
     $F_\mu$ of [`jaxwheel.friction_magnitude`][]):
 
-    $$m\ddot y = -2F_y - 2K_s(y - y_c) + \lambda,\qquad
+    $$m\ddot y = -2F_y - 2K_s(y - y_c) - F_T(y - y_t) + \lambda,\qquad
       I\ddot\psi = -2aF_x - K_\psi\psi,\qquad
-      m_c\ddot y_c = 2K_s(y - y_c) - \lambda - K_c y_c - C_c\dot y_c.$$
+      m_c\ddot y_c = 2K_s(y - y_c) - \lambda - K_c y_c - C_c\dot y_c$$
+
+    ($F_T$, the flange force, is 0 without a `flange`).
 
     The body's secondary suspension ($K_c$, $C_c$) holds it to the track's mean
     line, where the vehicle's other wheelsets keep it: without it the wheelset and
@@ -64,6 +67,10 @@ class Vehicle(AbstractDryFrictionSystem):
         body and the yaw-free wheelset show low-speed car-body hunting (measured:
         cycles of 0.18 m at 20-30 m/s).
     - `track`: a [`jaxwheel.TrackIrregularity`][], or `None` for a perfect track.
+    - `flange`: a [`jaxwheel.systems.Flange`][], the flange force
+        $-F_T(y - y_t)$ on the wheelset once its play to the rails is used up, or
+        `None` (the default, as the seed: no flange contact; the cycles can then
+        grow to amplitudes no wheelset reaches on rails).
     - `body_fixed`: hold the body.
 
     **Example:**
@@ -83,6 +90,7 @@ class Vehicle(AbstractDryFrictionSystem):
     body_damping: Float[Array, ""] = eqx.field(converter=_scalar, default=2.0e4)
     yaw_stiffness: Float[Array, ""] = eqx.field(converter=_scalar, default=1.0e6)
     track: TrackIrregularity | None = None
+    flange: Flange | None = None
     body_fixed: bool = eqx.field(static=True, default=False)
     state_size = 6
 
@@ -171,7 +179,10 @@ class Vehicle(AbstractDryFrictionSystem):
         y_t, yaw_rate_t = self._track(t)
         fx, fy = creep_forces_parts(y - y_t, ydot, psi, psidot - yaw_rate_t, c)
         spring = c.two_ks * (y - yc)
-        yddot = (-2 * fy - spring + lam) / c.mass
+        lateral = -2 * fy - spring + lam
+        if self.flange is not None:
+            lateral = lateral - self.flange(y - y_t)
+        yddot = lateral / c.mass
         psiddot = (-c.two_a * fx - self.yaw_stiffness * psi) / c.yaw_inertia
         body = self.body_stiffness * yc + self.body_damping * ycdot
         ycddot = (spring - lam - body) / self.body_mass

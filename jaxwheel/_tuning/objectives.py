@@ -15,6 +15,7 @@ import abc
 from typing import ClassVar, Literal
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
@@ -165,6 +166,15 @@ class NonlinearCriticalSpeed(_SolvedObjective):
     - `search`: the search's options ([`jaxwheel.FoldSearch`][]); with its
         `hunting_amplitude` the objective is the lowest speed of the branch's cycles
         of at least that amplitude, not the first fold met.
+    - `cold_starts`: speeds [m/s] at which further searches start cold (from the
+        motion simulated from `guess`, as with `start_speed`), beside the search
+        from `start` or `start_speed`. The objective is the lowest $V^*$ that any
+        of them finds, and its derivative that search's. Each search follows
+        one branch of cycles and reports its lowest point; a warm start follows
+        the branch of nearby parameters, and where the cycles of high speed lie
+        on another branch (notebook 08's dampers of high friction,
+        docs/hunting_study.py) only a start there finds its lower speeds. The
+        cold searches run as one batch (`jax.vmap`), in one more kernel.
 
     **Example:**
 
@@ -183,6 +193,7 @@ class NonlinearCriticalSpeed(_SolvedObjective):
     transient: float = 20.0
     system: Vehicle | None = None
     search: FoldSearch = FoldSearch()
+    cold_starts: tuple[float, ...] = eqx.field(converter=tuple, default=())
     name: ClassVar[str] = "critical"
     unit: ClassVar[str] = "m/s"
 
@@ -197,6 +208,16 @@ class NonlinearCriticalSpeed(_SolvedObjective):
                 raise ValueError(
                     "NonlinearCriticalSpeed of a system needs start or start_speed."
                 )
+        starts = jnp.asarray(self.cold_starts, dtype=float)
+        bad = starts.ndim != 1 or (
+            not isinstance(starts, jax.core.Tracer)
+            and not bool(jnp.all(jnp.isfinite(starts) & (starts > 0)))
+        )
+        if bad:
+            raise ValueError(
+                "cold_starts must be a sequence of finite speeds > 0, got "
+                f"{self.cold_starts}."
+            )
 
     def _solve(self, params):
         if self.system is None:
@@ -212,8 +233,25 @@ class NonlinearCriticalSpeed(_SolvedObjective):
             search=self.search,
             hopf=False,
         )
-        ok = cs.result == RESULTS.successful
-        return jnp.where(ok, cs.speed, 0.0), ok, ok
+        # a failed search (NaN) never wins the min
+        speed = jnp.where(cs.result == RESULTS.successful, cs.speed, jnp.inf)
+        if self.cold_starts:
+
+            def cold(start_speed):
+                c = critical_speed(
+                    target,
+                    start_speed=start_speed,
+                    guess=guess,
+                    transient=self.transient,
+                    search=self.search,
+                    hopf=False,
+                )
+                return jnp.where(c.result == RESULTS.successful, c.speed, jnp.inf)
+
+            colds = jax.vmap(cold)(jnp.asarray(self.cold_starts, dtype=float))
+            speed = jnp.minimum(speed, jnp.min(colds))
+        ok = jnp.isfinite(speed)
+        return jnp.where(ok, speed, 0.0), ok, ok
 
 
 _COMFORT_UNITS = {

@@ -6,9 +6,10 @@
   (several contacts).
 - [`jaxwheel.systems.WheelsetSystem`][]: the wheelset of docs/model.md.
 - [`jaxwheel.systems.Vehicle`][]: the wheelset under a car body, on an irregular
-  track.
+  track, with or without a [`jaxwheel.systems.Flange`][] contact.
 """
 
+from .._systems.flange import Flange as Flange
 from .._systems.oscillators import (
     BeltOscillator as BeltOscillator,
     CoulombOscillator as CoulombOscillator,
@@ -21,6 +22,7 @@ from .._wheelset.system import WheelsetSystem as WheelsetSystem
 __all__ = [
     "BeltOscillator",
     "CoulombOscillator",
+    "Flange",
     "FrictionChain",
     "Vehicle",
     "WheelsetSystem",
