@@ -2,20 +2,21 @@
 first fold of the cycle branch does hunting of a given amplitude start, over notebook
 08's grid of dampers?
 
-    python docs/hunting_study.py           # 5 x 6 grid, h = 0, 1, 2, 3 mm; ~4 min
+    python docs/hunting_study.py           # 5 x 6 grid, h = 0, 1, 2, 3 mm; ~10 min
     python docs/hunting_study.py --quick   # 2 x 3 grid, h = 0, 1 mm
+    python docs/hunting_study.py --flange  # the vehicle with jw.systems.Flange()
 
 Writes docs/hunting_study.json (every number the README quotes) and
-docs/hunting_study.png.
+docs/hunting_study.png (with --flange: docs/hunting_study_flange.{json,png}).
 
 The grid is notebook 08's: F_s = 1.2 F_k with F_k in 300..4000 N, the primary spring
 K_s in 0.65..1.45 MN/m, the `jw.systems.Vehicle` on a perfect track. For each point
 and each hunting amplitude h, `jw.NonlinearCriticalSpeed` with
 `jw.FoldSearch(hunting_amplitude=h)`, warm-started from the default vehicle's fold as
-notebook 08 does (h = 0: the first fold met, the front's objective); for h > 0 the
-search is also started cold from the hunting cycle at 80 m/s (simulated from y = 10 mm),
-and the two are compared: where they differ, the lower is the better bound on the
-lowest speed of hunting (each is the lowest point of the branch it follows).
+notebook 08 does (h = 0: the first fold met, the front's objective); the search is
+also started cold from the hunting cycle at 80 m/s (simulated from y = 10 mm), at
+every h, and the two are compared: where they differ, the lower is the better bound
+on the lowest speed of hunting (each is the lowest point of the branch it follows).
 """
 
 import argparse
@@ -54,9 +55,15 @@ def main(argv=None):
         "docs/hunting_study.json and docs/hunting_study.png)."
     )
     parser.add_argument("--quick", action="store_true", help="a 2 x 3 grid, h <= 1 mm")
+    parser.add_argument(
+        "--flange",
+        action="store_true",
+        help="the vehicle with a flange contact (jw.systems.Flange())",
+    )
     args = parser.parse_args(argv)
     kinetic, spring, amplitudes = QUICK if args.quick else (KINETIC, SPRING, AMPLITUDES)
-    car = jw.systems.Vehicle(jw.WheelsetParams())
+    flange = jw.systems.Flange() if args.flange else None
+    car = jw.systems.Vehicle(jw.WheelsetParams(), flange=flange)
     start = time.perf_counter()
     default = jw.critical_speed(car, start_speed=75.0, hopf=False)
     stacked = grid(kinetic, spring)
@@ -78,7 +85,7 @@ def main(argv=None):
         for a, row in zip(kinetic, speeds[h]):
             print(f"  F_k {a:6.0f} N: " + " ".join(f"{x:8.3f}" for x in row))
     colds, agree, lower = {}, {}, {}
-    for h in amplitudes[1:]:
+    for h in amplitudes:
         search = jw.FoldSearch(hunting_amplitude=h)
 
         def cold(p, search=search):
@@ -102,6 +109,7 @@ def main(argv=None):
         "kinetic_friction": kinetic.tolist(),
         "static_friction": (1.2 * kinetic).tolist(),
         "spring_stiffness": spring.tolist(),
+        "flange": repr(flange),
         "default_fold": float(default.speed),
         "speed": {f"{1e3 * h:g} mm": _list(speeds[h]) for h in amplitudes},
         "at_hunting_amplitude": {
@@ -113,9 +121,10 @@ def main(argv=None):
         "largest_drop_1mm": float(np.nanmax(drop)),
         "seconds": time.perf_counter() - start,
     }
-    out = ROOT / ("hunting_study_quick" if args.quick else "hunting_study")
+    name = "hunting_study" + ("_quick" if args.quick else "")
+    out = ROOT / (name + ("_flange" if flange else ""))
     out.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
-    _figure(kinetic, spring, speeds, colds, out.with_suffix(".png"))
+    _figure(kinetic, spring, speeds, colds, out.with_suffix(".png"), flange)
     print(f"largest drop V*(0) - V*(1 mm): {result['largest_drop_1mm']:.2f} m/s")
     print(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.png')}")
     return 0
@@ -131,7 +140,7 @@ def _list(a):
     return [[None if not np.isfinite(x) else float(x) for x in row] for row in a]
 
 
-def _figure(kinetic, spring, speeds, colds, path):
+def _figure(kinetic, spring, speeds, colds, path, flange):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -146,14 +155,15 @@ def _figure(kinetic, spring, speeds, colds, path):
             label = "first fold" if h == 0 else f"h = {1e3 * h:g} mm"
             ax.plot(spring / 1e6, v[i], "o-", ms=3, color=f"C{k}", label=label)
             if h in colds:
-                cold = "cold from 80 m/s" if k == 1 else None
+                cold = "cold from 80 m/s" if k == 0 else None
                 ax.plot(spring / 1e6, colds[h][i], "x", color=f"C{k}", label=cold)
         ax.set_title(f"F_k = {a:.0f} N, F_s = 1.2 F_k", fontsize=8)
         ax.set_xlabel("K_s [MN/m]")
     axes[0].set_ylabel("V* [m/s]")
     axes[0].legend(fontsize=7)
     fig.suptitle(
-        "Vehicle: lowest speed of cycles of at least h (lines: warm-started as in "
+        ("Vehicle with flange" if flange else "Vehicle")
+        + ": lowest speed of cycles of at least h (lines: warm-started as in "
         "notebook 08; crosses: started at 80 m/s)"
     )
     fig.tight_layout()

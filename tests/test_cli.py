@@ -428,6 +428,27 @@ def test_sensitivity_reports_the_derivative_in_speed(capsys):
     assert out["value"] == pytest.approx(float(objective(p)), rel=1e-9)
 
 
+def test_comfort_flange_flag_puts_the_flange_on_the_vehicle(monkeypatch):
+    # wiring only (the flanged vehicle is checked in tests/test_vehicle.py): the
+    # run stops where the vehicle reaches vehicle_comfort
+    import jaxwheel.cli._comfort as comfort
+
+    class Reached(Exception):
+        pass
+
+    seen = []
+
+    def reach(vehicle, **kwargs):
+        seen.append(vehicle)
+        raise Reached
+
+    monkeypatch.setattr(comfort, "vehicle_comfort", reach)
+    for flag, expected in (([], None), (["--flange"], jw.systems.Flange())):
+        with pytest.raises(Reached):
+            cli.main(["comfort", "--speed", "40", "--debug"] + flag)
+        assert eqx.tree_equal(seen[-1].flange, expected)
+
+
 def test_comfort_prints_what_vehicle_comfort_computes(capsys):
     # the subcommand is jw.vehicle_comfort on a seeded ERRI track (the indices
     # themselves are checked in tests/test_comfort.py and tests/test_vehicle.py)

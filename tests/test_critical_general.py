@@ -7,12 +7,15 @@ long simulations just above and below the fold (hunting persists above, decays
 below); central differences of the critical speed itself for its derivative.
 """
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxwheel as jw
+from jaxwheel.cli import main
 
 
 SUCCESS = jw.RESULTS.successful
@@ -200,7 +203,7 @@ def test_vehicle_hunts_below_its_first_fold(vehicle):
 
 
 @pytest.mark.slow  # ~2.5 min: searches with a flange, two simulations, two starts
-def test_flange_makes_the_vehicle_critical_speed_one_branch(vehicle):
+def test_flange_makes_the_vehicle_critical_speed_one_branch(vehicle, capsys):
     # Without a flange the default vehicle's cycles from 80 m/s are another branch
     # (63 mm at its fold, 66.8934 m/s) than those from 75 m/s (14 mm, 64.9360):
     # which fold is found depends on the start. `cold_starts` takes the lowest of
@@ -227,6 +230,16 @@ def test_flange_makes_the_vehicle_critical_speed_one_branch(vehicle):
     assert np.min(np.abs(np.asarray(cs.map_multipliers) - 1)) < 1e-6
     other = jw.critical_speed(flanged, start_speed=75.0, hopf=False)
     assert abs(float(other.speed) - float(cs.speed)) < 1e-6
+    # the CLI runs the same search (the same compiled kernel)
+    argv = ["critical-speed", "--vehicle", "--flange", "--start-speed", "80"]
+    assert main(argv + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["system"] == "vehicle" and out["flange"] is True
+    assert abs(out["critical_speed"] - float(cs.speed)) < 1e-9
+    assert len(out["state"]) == 6 and out["hopf_speed"] is None
+    with pytest.raises(SystemExit):
+        main(["critical-speed", "--flange"])
+    assert "--vehicle" in capsys.readouterr().err
     # independent: simulations from the fold's cycle 0.2 m/s above and below.
     # Measured peaks over 50-60 s: 9.15 mm above (hunting, in flange contact),
     # 0.84 mm below (decayed from the 8.6 mm start)

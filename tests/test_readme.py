@@ -397,6 +397,15 @@ README_NUMBERS = {
         v: "tests/test_critical_general.py::test_vehicle_hunts_below_its_first_fold"
         for v in ("61.1747", "62.2362", "67.3454", "66.3220")
     },
+    **{
+        v: "tests/test_critical_general.py::"
+        "test_flange_makes_the_vehicle_critical_speed_one_branch"
+        for v in ("66.8934", "64.97862", "8.63", "0.2")
+    },
+    **{
+        v: "tests/test_vehicle.py::test_flange_force_is_the_dead_band_spring_smoothed"
+        for v in ("9.1", "14.6", "0.1")
+    },
     "0.10": VERSION,  # jaxlib 0.10.2 (Running on GPUs and clusters: known problem)
     "1.125": INPUT,
     "0.12": INPUT,

@@ -35,8 +35,10 @@ def test_flange_force_is_the_dead_band_spring_smoothed():
     # against the closed forms of the Flange docstring: the dead band F_0, the
     # bound |F_T - F_0| <= k0 eps ln 2 reached at |u| = delta, the exponential
     # approach away from the kinks, the slopes; and the independent numpy version
+    # the defaults (docs/model.md): 9.1 mm of play, 14.6 MN/m, smoothed over 0.1 mm
     k0, delta, eps = 1.46e7, 0.0091, 1e-4
     flange = jw.systems.Flange()
+    assert (flange.clearance, flange.stiffness, flange.smoothing) == (delta, k0, eps)
     u = np.linspace(-0.02, 0.02, 4001)
     f = np.asarray(flange(u))
     dead_band = k0 * np.sign(u) * np.maximum(np.abs(u) - delta, 0.0)

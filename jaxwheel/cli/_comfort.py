@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from .._comfort.vehicle import vehicle_comfort
+from .._systems.flange import Flange
 from .._systems.vehicle import Vehicle
 from .._track.irregularity import track_irregularity
 from .._track.spectra import ERRISpectrum
@@ -33,6 +34,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="the track's realisation")
     p.add_argument(
+        "--flange",
+        action="store_true",
+        help="with the flange contact jw.systems.Flange() (9.1 mm clearance, "
+        "14.6 MN/m)",
+    )
+    p.add_argument(
         "--duration", type=finite_float, default=20.0, help="record length [s]"
     )
     p.add_argument(
@@ -49,8 +56,11 @@ def _run_comfort(args) -> int:
         raise CommandError(f"--transient must be >= 0, got {args.transient:g}.")
     track = track_irregularity(ERRISpectrum(level=args.track), args.seed)
     start = time.perf_counter()
+    flange = Flange() if args.flange else None
     ride = vehicle_comfort(
-        Vehicle(params, track=track), duration=args.duration, transient=args.transient
+        Vehicle(params, track=track, flange=flange),
+        duration=args.duration,
+        transient=args.transient,
     )
     elapsed = time.perf_counter() - start
     c = ride.comfort
@@ -58,6 +68,7 @@ def _run_comfort(args) -> int:
         "speed": float(params.speed),
         "track": args.track,
         "seed": args.seed,
+        "flange": bool(args.flange),
         "duration": args.duration,
         "transient": args.transient,
         "rms": float(c.rms),

@@ -49,6 +49,11 @@ def _pairs(values):
     return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(values)]
 
 
+# where the vehicle's hunting cycle is first found (a simulation from y = 10 mm hunts
+# there, with or without the flange; README)
+_VEHICLE_START = 75.0
+
+
 def _run_critical(args) -> int:
     import equinox as eqx
 
@@ -61,6 +66,20 @@ def _run_critical(args) -> int:
     params = _params(args)
     x0 = _state(args.x0)
     _check_transient(args)
+    start_speed, hopf = args.start_speed, not args.no_hopf
+    if args.flange and not args.vehicle:
+        from ._common import CommandError
+
+        raise CommandError("--flange is a contact of the vehicle: add --vehicle.")
+    if args.vehicle:
+        from .._systems.flange import Flange
+        from .._systems.vehicle import Vehicle
+
+        # the Hopf tools take the wheelset only; the body starts at rest
+        params = Vehicle(params, flange=Flange() if args.flange else None)
+        x0 = np.r_[x0, 0.0, 0.0]
+        start_speed = _VEHICLE_START if start_speed is None else start_speed
+        hopf = False
     if not (np.isfinite(args.hunting_amplitude) and args.hunting_amplitude >= 0):
         from ._common import CommandError
 
@@ -70,10 +89,10 @@ def _run_critical(args) -> int:
     try:
         cs = critical_speed(
             params,
-            start_speed=args.start_speed,
+            start_speed=start_speed,
             guess=x0,
             transient=args.transient,
-            hopf=not args.no_hopf,
+            hopf=hopf,
             search=FoldSearch(
                 hunting_amplitude=args.hunting_amplitude, shooting=_shooting(args)
             ),
@@ -84,6 +103,8 @@ def _run_critical(args) -> int:
         return _fail("critical-speed", RESULTS[cs.result])
     state = np.asarray(cs.state)
     payload = {
+        "system": "vehicle" if args.vehicle else "wheelset",
+        "flange": bool(args.flange),
         "critical_speed": float(cs.speed),
         "at_hunting_amplitude": bool(cs.at_hunting_amplitude),
         "hopf_speed": _finite(cs.hopf_speed),
@@ -96,7 +117,10 @@ def _run_critical(args) -> int:
     if args.json:
         print(json.dumps(payload))
         return 0
-    print("Nonlinear critical speed (fold of the hunting-cycle branch)")
+    system = ""
+    if args.vehicle:
+        system = " of the vehicle" + (" with a flange" if args.flange else "")
+    print(f"Nonlinear critical speed{system} (fold of the hunting-cycle branch)")
     print(f"  critical speed V*    {float(cs.speed):.6f} m/s")
     if payload["at_hunting_amplitude"]:
         print(
@@ -108,7 +132,8 @@ def _run_critical(args) -> int:
     where = "at V*    " if payload["at_hunting_amplitude"] else "at the fold"
     print(
         f"  cycle {where}    y = {state[0]:.6e} m, psi = {state[2]:.6e} rad, "
-        f"psidot = {state[3]:.6e} rad/s (section ydot = 0)"
+        f"psidot = {state[3]:.6e} rad/s "
+        + ("(section ydot = ydot_c)" if args.vehicle else "(section ydot = 0)")
     )
     print(
         f"  period               {float(cs.period):.6f} s, "
@@ -254,7 +279,20 @@ def register(subparsers) -> None:
         default=None,
         metavar="V",
         help="speed where the hunting cycle is first found by simulation [m/s] "
-        "(default: 1.125 times the Hopf speed, 50 m/s at the default parameters)",
+        "(default: 1.125 times the Hopf speed, 50 m/s at the default parameters; "
+        f"{_VEHICLE_START:g} m/s with --vehicle)",
+    )
+    crit.add_argument(
+        "--vehicle",
+        action="store_true",
+        help="the wheelset under a car body (jw.systems.Vehicle, on a perfect "
+        "track; --set changes its wheelset); no Hopf speed",
+    )
+    crit.add_argument(
+        "--flange",
+        action="store_true",
+        help="with --vehicle: the flange contact jw.systems.Flange() (9.1 mm "
+        "clearance, 14.6 MN/m)",
     )
     crit.add_argument(
         "--hunting-amplitude",
