@@ -13,7 +13,8 @@ and the integrator is a hybrid loop over three modes:
 * ``0``: stick, ``y`` frozen, ``ydot = 0``, yaw follows ``I psiddot = -2 a F_x`` with
   ``xi_y = -psi``.
 
-On ``Sigma`` the non-friction lateral force is ``R = 2 F_y + 2 Ks y``.  Arriving on
+On ``Sigma`` the non-friction lateral force is ``R = 2 F_y + 2 Ks y + F_T(y)`` (``F_T``
+the optional flange force, :func:`flange_force`).  Arriving on
 ``Sigma`` with ``|R| < F_static`` the damper sticks, otherwise the orbit crosses into
 mode ``sign(-R)``; a stuck orbit leaves into mode ``sign(-R)`` when ``|R|`` reaches
 ``F_static``.  Every switch is located by a terminal ``solve_ivp`` event and the

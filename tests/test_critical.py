@@ -307,6 +307,16 @@ def test_hunting_amplitude_derivatives():
         got = [float(grad.c1), float(grad.c2), float(grad.c3), float(grad.c4)]
         np.testing.assert_allclose(got, [-(rho**k) for k in (1, 2, 3, 4)], atol=1e-8)
         assert float(grad.mu) == 0.0
+    # a failed search (started below the hunting amplitude) has no derivative, and
+    # reverse mode must give 0, not NaN, through its singular solve: a min over
+    # searches (`NonlinearCriticalSpeed.cold_starts`) has failing lanes that lose
+    def guarded(s):
+        cs = _quartic_speed(s, 1.5)
+        return jnp.where(cs.result == SUCCESS, cs.speed, 0.0)
+
+    grad = jax.grad(guarded)(QUARTIC)
+    leaves = [float(g) for g in jax.tree.leaves(grad)]
+    assert len(leaves) == 7 and leaves == [0.0] * 7, leaves
 
 
 def test_wheelset_speed_at_a_hunting_amplitude(default):

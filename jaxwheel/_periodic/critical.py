@@ -155,12 +155,17 @@ def _speed_tangent(out, params, dparams, where, k, sh: Shooting, hold=()):
     def residual(q):
         return measure(u[:-1], q, k, sh)[0][0]
 
+    ok = out["result"] == RESULTS.successful._value
     _, cols = value_and_columns(residual, p, leaf_basis(p))
     v = tangent_vector(dparams).astype(u.dtype)
-    x = jnp.linalg.solve(
-        *hold_rows(out["fold_jacobian"][:, 1:], -(cols @ v), hold, shift=1)
+    matrix, rhs = hold_rows(
+        out["fold_jacobian"][:, 1:], -(jnp.where(ok, cols, 0.0) @ v), hold, shift=1
     )
-    ok = out["result"] == RESULTS.successful._value
+    # a failed search's matrix may be singular or NaN: its lane solves I x = 0, so
+    # that reverse mode's zero cotangent there meets no 0/0 (a min over searches,
+    # `NonlinearCriticalSpeed.cold_starts`, has losing lanes that fail)
+    matrix = jnp.where(ok, matrix, jnp.eye(matrix.shape[-1], dtype=matrix.dtype))
+    x = jnp.linalg.solve(matrix, rhs)
     return jnp.where(ok, x[-1], 0.0)
 
 

@@ -42,7 +42,7 @@ class Flange(eqx.Module):
         (default 14.6 MN/m).
     - `smoothing`: $\varepsilon$ [m] (default 0.1 mm: at the hunting cycle of the
         vehicle at 80 m/s the amplitude is then 2.5 um below the dead band's,
-        11.743 against 11.745 mm).
+        11.7429 against 11.7454 mm).
     """
 
     clearance: Float[Array, ""] = eqx.field(

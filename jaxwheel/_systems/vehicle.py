@@ -46,8 +46,8 @@ class Vehicle(AbstractDryFrictionSystem):
 
     (the track's slope cancels from the lateral creepage: a wheelset running along
     the rail's direction does not slip sideways). With `body_fixed=True` the body
-    is held ($\ddot y_c = 0$) and, with $K_\psi = 0$ on a perfect track, the
-    system is the seed's wheelset with two idle states.
+    is held ($\ddot y_c = 0$) and, with $K_\psi = 0$ and no flange on a perfect
+    track, the system is the seed's wheelset with two idle states.
 
     **Arguments:**
 

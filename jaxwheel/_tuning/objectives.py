@@ -143,6 +143,13 @@ def _put_params(system, params):
     return eqx.tree_at(lambda s: s.params, system, params)
 
 
+def _speeds(value):
+    # one speed or several (a tuple, a list, an array), kept as a tuple of leaves
+    if isinstance(value, (tuple, list)) or getattr(value, "ndim", 0):
+        return tuple(value)
+    return (value,)
+
+
 class NonlinearCriticalSpeed(_SolvedObjective):
     r"""The nonlinear critical speed $V^*$: the fold of the hunting-cycle branch
     ([`jaxwheel.critical_speed`][]), differentiable through the fold's defining
@@ -169,7 +176,9 @@ class NonlinearCriticalSpeed(_SolvedObjective):
     - `cold_starts`: speeds [m/s] at which further searches start cold (from the
         motion simulated from `guess`, as with `start_speed`), beside the search
         from `start` or `start_speed`. The objective is the lowest $V^*$ that any
-        of them finds, and its derivative that search's. Each search follows
+        of them finds, and its derivative that search's (the mean of the
+        searches' where several meet exactly the same speed, as they do when they
+        find the same fold). Each search follows
         one branch of cycles and reports its lowest point; a warm start follows
         the branch of nearby parameters, and where the cycles of high speed lie
         on another branch (notebook 08's dampers of high friction,
@@ -193,7 +202,7 @@ class NonlinearCriticalSpeed(_SolvedObjective):
     transient: float = 20.0
     system: Vehicle | None = None
     search: FoldSearch = FoldSearch()
-    cold_starts: tuple[float, ...] = eqx.field(converter=tuple, default=())
+    cold_starts: tuple[float, ...] = eqx.field(converter=_speeds, default=())
     name: ClassVar[str] = "critical"
     unit: ClassVar[str] = "m/s"
 

@@ -80,7 +80,8 @@ def _run_comfort(args) -> int:
     text = "\n".join(
         [
             f"V = {float(params.speed):g} m/s on ERRI B176 {args.track} (seed "
-            f"{args.seed}), {args.duration:g} s after {args.transient:g} s "
+            f"{args.seed}){', with a flange' if args.flange else ''}, "
+            f"{args.duration:g} s after {args.transient:g} s "
             f"({elapsed:.1f} s wall)",
             f"  car-body lateral acceleration RMS   {float(c.rms):.4f} m/s^2",
             f"  W_d-weighted RMS (EN 12299)         {float(c.weighted_rms):.4f} m/s^2",
