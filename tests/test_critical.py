@@ -307,6 +307,7 @@ def test_hunting_amplitude_derivatives():
         got = [float(grad.c1), float(grad.c2), float(grad.c3), float(grad.c4)]
         np.testing.assert_allclose(got, [-(rho**k) for k in (1, 2, 3, 4)], atol=1e-8)
         assert float(grad.mu) == 0.0
+
     # a failed search (started below the hunting amplitude) has no derivative, and
     # reverse mode must give 0, not NaN, through its singular solve: a min over
     # searches (`NonlinearCriticalSpeed.cold_starts`) has failing lanes that lose
