@@ -178,12 +178,13 @@ class NonlinearCriticalSpeed(_SolvedObjective):
         from `start` or `start_speed`. The objective is the lowest $V^*$ that any
         of them finds, and its derivative that search's (the mean of the
         searches' where several meet exactly the same speed, as they do when they
-        find the same fold). Each search follows
-        one branch of cycles and reports its lowest point; a warm start follows
-        the branch of nearby parameters, and where the cycles of high speed lie
-        on another branch (notebook 08's dampers of high friction,
-        docs/hunting_study.py) only a start there finds its lower speeds. The
-        cold searches run as one batch (`jax.vmap`), in one more kernel.
+        find the same fold). Each search follows one branch of cycles and
+        reports its lowest point; a warm start follows the branch of nearby
+        parameters, and where the cycles of high speed lie on another branch
+        only a start there finds its lower speeds (the vehicle without a flange
+        at notebook 08's dampers of high friction, docs/hunting_study.py; with
+        a [`jaxwheel.systems.Flange`][] the warm and cold searches agree there).
+        The cold searches run as one batch (`jax.vmap`), in one more kernel.
 
     **Example:**
 

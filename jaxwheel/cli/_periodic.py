@@ -49,8 +49,8 @@ def _pairs(values):
     return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(values)]
 
 
-# where the vehicle's hunting cycle is first found (a simulation from y = 10 mm hunts
-# there, with or without the flange; README)
+# where the vehicle's search starts on its hunting cycle (README; with the flange the
+# start at 80 m/s meets the same fold)
 _VEHICLE_START = 75.0
 
 
