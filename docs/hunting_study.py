@@ -11,7 +11,8 @@ docs/hunting_study.png (with --flange: docs/hunting_study_flange.{json,png}).
 
 The grid is notebook 08's: F_s = 1.2 F_k with F_k in 300..4000 N, the primary spring
 K_s in 0.65..1.45 MN/m, the `jw.systems.Vehicle` on a perfect track. For each point
-and each hunting amplitude h, `jw.NonlinearCriticalSpeed` with
+and each hunting amplitude h, `jw.critical_speed` of the vehicle with the point's
+parameters put in (what `jw.NonlinearCriticalSpeed(system=...)` evaluates) and
 `jw.FoldSearch(hunting_amplitude=h)`, warm-started from the default vehicle's fold as
 notebook 08 does (h = 0: the first fold met, the front's objective); the search is
 also started cold from the hunting cycle at 80 m/s (simulated from y = 10 mm), at

@@ -234,31 +234,24 @@ class NonlinearCriticalSpeed(_SolvedObjective):
             target, guess = params, self.guess or (0.01, 0.0, 0.0, 0.0)
         else:
             target, guess = _put_params(self.system, params), self.guess
-        cs = critical_speed(
-            target,
-            start=self.start,
-            start_speed=self.start_speed,
-            guess=guess,
-            transient=self.transient,
-            search=self.search,
-            hopf=False,
-        )
-        # a failed search (NaN) never wins the min
-        speed = jnp.where(cs.result == RESULTS.successful, cs.speed, jnp.inf)
+
+        def speed_from(start, start_speed):
+            cs = critical_speed(
+                target,
+                start=start,
+                start_speed=start_speed,
+                guess=guess,
+                transient=self.transient,
+                search=self.search,
+                hopf=False,
+            )
+            # a failed search (NaN) never wins the min
+            return jnp.where(cs.result == RESULTS.successful, cs.speed, jnp.inf)
+
+        speed = speed_from(self.start, self.start_speed)
         if self.cold_starts:
-
-            def cold(start_speed):
-                c = critical_speed(
-                    target,
-                    start_speed=start_speed,
-                    guess=guess,
-                    transient=self.transient,
-                    search=self.search,
-                    hopf=False,
-                )
-                return jnp.where(c.result == RESULTS.successful, c.speed, jnp.inf)
-
-            colds = jax.vmap(cold)(jnp.asarray(self.cold_starts, dtype=float))
+            starts = jnp.asarray(self.cold_starts, dtype=float)
+            colds = jax.vmap(lambda s: speed_from(None, s))(starts)
             speed = jnp.minimum(speed, jnp.min(colds))
         ok = jnp.isfinite(speed)
         return jnp.where(ok, speed, 0.0), ok, ok
