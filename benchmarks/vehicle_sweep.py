@@ -1,13 +1,14 @@
 """Cost per step per lane of a Poincare sweep: the seed wheelset (4 states, its own
 one-contact path) against the vehicle (6 states, the general contact path), and the
-vehicle with its body held (the wheelset's equations on the general path).
+vehicle with its body held (the wheelset's equations on the general path); with
+`--flange`, also the vehicle with its flange contact (`jw.systems.Flange`).
 
 The issue's criterion: the cost per step per lane grows at most linearly with the
 state dimension, i.e. vehicle / wheelset <= 6/4 = 1.5. Compile time is reported
 apart (first call minus the best later run). One process, one core.
 
     python benchmarks/vehicle_sweep.py [--lanes 64] [--time 30] [--n-points 2000]
-        [--json FILE]
+        [--flange] [--json FILE]
 """
 
 import argparse
@@ -51,6 +52,11 @@ def main(argv=None):
         help="section buffer per lane (the script prints how many a lane used; a "
         "far larger buffer measures its memory traffic, not the integrator)",
     )
+    parser.add_argument(
+        "--flange",
+        action="store_true",
+        help="add the vehicle with its flange contact",
+    )
     parser.add_argument("--json", default=None, help="write the numbers here")
     args = parser.parse_args(argv)
     speeds = jnp.linspace(50.0, 65.0, args.lanes)
@@ -78,8 +84,7 @@ def main(argv=None):
 
         return run
 
-    rows = {}
-    for name, run, dim in (
+    jobs = [
         ("wheelset (4 states)", wheelset, 4),
         (
             "vehicle, body held, K_psi = 0 (6 states)",
@@ -87,7 +92,13 @@ def main(argv=None):
             6,
         ),
         ("vehicle (6 states)", vehicle(), 6),
-    ):
+    ]
+    if args.flange:
+        jobs.append(
+            ("vehicle with flange (6 states)", vehicle(flange=jw.systems.Flange()), 6)
+        )
+    rows = {}
+    for name, run, dim in jobs:
         sec, compile_s, run_s = _time(run)
         steps = float(np.sum(np.asarray(sec.stats.num_steps)))
         rows[name] = dict(

@@ -94,6 +94,7 @@ MODULE_AREAS = {
     "jaxwheel._analysis.classify_shooting": "Diagrams, Lyapunov & classification",
     "jaxwheel._analysis.attractor": "Diagrams, Lyapunov & classification",
     "jaxwheel._tuning.pareto": "Tuning & sensitivity",
+    "jaxwheel._tuning.pareto_checkpoint": "Tuning & sensitivity",
     "jaxwheel._tuning.objectives": "Tuning & sensitivity",
     "jaxwheel._tuning.response": "Tuning & sensitivity",
     "jaxwheel._tuning.sensitivity": "Tuning & sensitivity",

@@ -254,3 +254,50 @@ def test_flange_makes_the_vehicle_critical_speed_one_branch(vehicle, capsys):
     above, below = peak
     assert above > 0.0091, peak
     assert below < 0.002, peak
+
+
+@pytest.mark.slow  # ~1.5 min: one floor search with a flange, three simulations
+def test_floor_search_steps_across_a_grazing_crossing_sliding_point():
+    # Notebook 08's 62 m/s optimum (rounded) with the flange: from 80 m/s the branch
+    # folds at 62.1072 m/s (8.62 mm), turns back up to 62.1659 m/s (5.06 mm), and its
+    # stick phases appear at 61.9958 m/s (3.08 mm); below, stable stick-slip cycles
+    # shrink to 1 mm at 57.32 m/s. At the crossing-sliding point the cycle grazes the
+    # stick bound and Newton does not settle within the located bracket (5e-11 m
+    # wide): the location repeated the failing correction until its step limit and
+    # the search ended continuation_failed after 2005 evaluations (measured before
+    # the fix). Now it takes the bracket as the point and goes on, in 122.
+    # Independent: the host continuation (`continue_cycles` from the 70 m/s cycle,
+    # step 0.71 m/s) puts 1.0009 mm at 57.3367 m/s and 0.9545 mm at 56.6305 m/s; and
+    # simulations below.
+    fields = dict(static_friction=3128.0, kinetic_friction=1138.5)
+    fields["spring_stiffness"] = 853400.0
+    flange = jw.systems.Flange()
+    car = jw.systems.Vehicle(jw.WheelsetParams(**fields), flange=flange)
+    search = jw.FoldSearch(hunting_amplitude=1e-3)
+    cs = jw.critical_speed(car, hopf=False, start_speed=80.0, search=search)
+    assert cs.result == SUCCESS and bool(cs.at_hunting_amplitude)
+    assert abs(float(cs.amplitude) - 1e-3) < 1e-12
+    assert int(cs.evaluations) < 300, int(cs.evaluations)
+    # the linear interpolation of the host branch to 1 mm gives 57.3223 m/s (its
+    # curvature over the 0.71 m/s step: ~0.01 m/s)
+    assert abs(float(cs.speed) - 57.3223) < 0.02, float(cs.speed)
+    assert 61.9 < float(cs.crossing_sliding_speed) < 62.1
+    assert abs(float(cs.crossing_sliding_state[0]) - 3.0824e-3) < 1e-6
+    assert float(cs.stick_time) > 0.0  # a stick-slip cycle
+    # multipliers of modulus 0.81 and 0.67: the cycle is stable, so simulations
+    # from it settle (0.81^100 ~ 1e-9) on the cycles beside it. Measured final
+    # section amplitudes 1.0228 mm at V* + 0.3 m/s and 0.9792 mm at V* - 0.3 (the
+    # branch's slope 0.073 mm per m/s: below V* no cycle reaches 1 mm); at V* the
+    # section repeats its point
+    assert np.max(np.abs(np.asarray(cs.map_multipliers))) < 0.9
+    final = []
+    for dv in (0.3, -0.3, 0.0):
+        moved = jw.systems.Vehicle(
+            jw.WheelsetParams(speed=float(cs.speed) + dv, **fields), flange=flange
+        )
+        sec = jw.poincare(moved, cs.state, transient=0.0, n_points=100)
+        final.append(np.asarray(sec.points[-3:, 0]))
+    above, below, at = final
+    assert np.all((above > 1.02e-3) & (above < 1.03e-3)), above
+    assert np.all((below > 0.975e-3) & (below < 0.985e-3)), below
+    np.testing.assert_allclose(at, 1e-3, rtol=0, atol=1e-9)

@@ -227,3 +227,59 @@ def test_zero_steps_evaluates_the_start_and_restores_it():
     # along (s_K^2 / 1e6, 0.1 s_F^2 / 1000) = (1e6, 100) from (1e6, 1000)
     step = got - np.array([1e6, 1000.0])
     assert step[1] / step[0] == pytest.approx(1e-4, rel=1e-10)
+
+
+def test_checkpoint_keeps_finished_solves_and_resumes(front, tmp_path, monkeypatch):
+    # an interrupted front (its first two targets) resumed to all four: the two
+    # read back are not solved again, and every point equals the uninterrupted
+    # front's exactly (the solves chain only through the stored results)
+    import jaxwheel._tuning.pareto as pareto
+
+    calls = []
+    real = pareto.tune
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pareto, "tune", counting)
+    args = (Distance(), Margin(), jw.WheelsetParams())
+    where = ["spring_stiffness", "kinetic_friction"]
+    store = tmp_path / "front"
+    first = jw.pareto_front(*args, where, TARGETS[:2], progress=False, checkpoint=store)
+    assert len(calls) == 2
+    assert sorted(p.name for p in store.iterdir()) == [
+        "config.json",
+        "point_00000.pkl",
+        "point_00001.pkl",
+    ]
+    resumed = jw.pareto_front(*args, where, TARGETS, progress=False, checkpoint=store)
+    assert len(calls) == 4  # the last two only
+    for got in (resumed, first):
+        n = len(got.targets)
+        np.testing.assert_array_equal(got.values, front.values[:n])
+        np.testing.assert_array_equal(got.optima, front.optima[:n])
+        np.testing.assert_array_equal(got.multipliers, front.multipliers[:n])
+    assert resumed.results[0].free == front.results[0].free
+    assert resumed.table() == front.table()
+    # all four finished: nothing is solved again
+    jw.pareto_front(*args, where, TARGETS, progress=False, checkpoint=store)
+    assert len(calls) == 4
+    # other arguments, or another target in a finished place, are refused
+    with pytest.raises(ValueError, match="bounds"):
+        jw.pareto_front(
+            *args,
+            where,
+            TARGETS,
+            bounds={"kinetic_friction": (0.0, 2000.0)},
+            progress=False,
+            checkpoint=store,
+        )
+    with pytest.raises(ValueError, match="target 0.7, not 0.75"):
+        jw.pareto_front(*args, where, (0.5, 0.75), progress=False, checkpoint=store)
+    # a damaged point is named and solved again
+    (store / "point_00003.pkl").write_bytes(b"truncated")
+    with pytest.warns(UserWarning, match="point_00003.pkl is damaged"):
+        again = jw.pareto_front(*args, where, TARGETS, progress=False, checkpoint=store)
+    assert len(calls) == 5
+    np.testing.assert_array_equal(again.values, front.values)

@@ -403,6 +403,11 @@ README_NUMBERS = {
         for v in ("66.8934", "64.97862", "8.63", "0.2")
     },
     **{
+        v: "tests/test_critical_general.py::"
+        "test_floor_search_steps_across_a_grazing_crossing_sliding_point"
+        for v in ("62.1072", "61.9958", "57.32")
+    },
+    **{
         v: "tests/test_vehicle.py::test_flange_force_is_the_dead_band_spring_smoothed"
         for v in ("9.1", "14.6", "0.1")
     },

@@ -27,9 +27,12 @@ the hunting cycle found by simulation at a speed above the Hopf speed and contin
 in $a$ (geometric steps, each corrected by the same Newton, predicted along the
 tangent) until $g$ changes sign. The crossing-sliding point on the way (the signed
 arrival margin $\min(sR - F_s)/F_s$ through zero: stick segments appear) is located
-the same way. Where the branch reaches a small amplitude without turning, there is no
-fold (a supercritical Hopf point): the result says so with a code and NaN (unless a
-hunting amplitude is set, below).
+the same way; there the cycle grazes the stick bound and the map has a kink, so a
+correction may not settle inside a bracket already narrow, which is then taken as the
+point (to $\sqrt{\texttt{locate\_rtol}}$ in $a$), and the search goes on past it.
+Where the branch reaches a small amplitude without turning, there is no fold (a
+supercritical Hopf point): the result says so with a code and NaN (unless a hunting
+amplitude is set, below).
 
 **A hunting amplitude.** The first fold met is the lowest speed of the branch only
 where the branch turns once. A branch may fold twice (an S), or go on below its first

@@ -395,11 +395,29 @@ def _search(
             lo = halved(lo, halve & (stuck == -1))
             hi = halved(hi, halve & (stuck == 1))
             a_lo, a_hi = lo.u[0], hi.u[0]
-            a = secant(a_lo, a_hi, val(lo), val(hi), ok)
+            # a correction that fails inside the bracket (near a grazing cycle,
+            # where the map has a kink and Newton does not settle): the next try
+            # is halfway from it to the farther end, whose correction converged,
+            # not the same midpoint again
+            far = jnp.where(
+                jnp.abs(c.target - a_lo) > jnp.abs(c.target - a_hi), a_lo, a_hi
+            )
+            a = jnp.where(
+                ok, secant(a_lo, a_hi, val(lo), val(hi)), 0.5 * (c.target + far)
+            )
             near_lo = jnp.abs(a - a_lo) < jnp.abs(a - a_hi)
             pred = jnp.where(near_lo, predict(lo, a), predict(hi, a))
             width = jnp.abs(a_hi - a_lo)
             converged = width <= alg.locate_rtol * jnp.abs(here.u[0])
+            # the crossing-sliding point is the grazing cycle itself: where the
+            # corrections beside it fail, a bracket of sqrt(locate_rtol) locates
+            # it (its end of smaller margin); a fold needs the converged point
+            grazing = (
+                (~ok)
+                & (c.phase == _CROSSING)
+                & (width <= jnp.sqrt(alg.locate_rtol) * jnp.abs(a_lo))
+            )
+            nearer = pick(lo, hi, jnp.abs(lo.margin) <= jnp.abs(hi.margin))
             steps = c.locate_steps + 1
             c = eqx.tree_at(
                 lambda c: (c.lo, c.hi, c.stuck, c.target, c.predictor, c.locate_steps),
@@ -433,7 +451,8 @@ def _search(
                 )
 
             def found_crossing(c):
-                point = jnp.concatenate([here.u[-1:], here.u[:-1]])
+                at = pick(nearer, here, grazing)
+                point = jnp.concatenate([at.u[-1:], at.u[:-1]])
                 c = eqx.tree_at(
                     lambda c: (c.crossing, c.crossing_done),
                     c,
@@ -442,9 +461,9 @@ def _search(
 
                 def resume(c):
                     # the fold is still ahead: continue from the crossing point
-                    c = planned(c, here, c.log_step, c.direction)
+                    c = planned(c, at, c.log_step, c.direction)
                     return eqx.tree_at(
-                        lambda c: (c.phase, c.last), c, (_i32(_CONTINUE), here)
+                        lambda c: (c.phase, c.last), c, (_i32(_CONTINUE), at)
                     )
 
                 def fold_between(c):
@@ -453,7 +472,7 @@ def _search(
                     c = eqx.tree_at(
                         lambda c: (c.phase, c.lo, c.hi, c.stuck, c.locate_steps),
                         c,
-                        (_i32(_FOLD), here, c.last, _i32(0), _i32(0)),
+                        (_i32(_FOLD), at, c.last, _i32(0), _i32(0)),
                     )
                     a = bracket_secant(c.lo, c.hi, _value_of(_FOLD))
                     return eqx.tree_at(
@@ -462,10 +481,10 @@ def _search(
                         (a, jnp.asarray(False), jnp.asarray(False), predict(c.hi, a)),
                     )
 
-                passed = jnp.sign(here.g) != jnp.sign(c.last.g)
+                passed = jnp.sign(at.g) != jnp.sign(c.last.g)
                 return jax.lax.cond(passed, fold_between, resume, c)
 
-            done = ok & (converged | (value == 0))
+            done = (ok & (converged | (value == 0))) | grazing
             c = jax.lax.cond(
                 done,
                 lambda c: jax.lax.cond(at_fold, found_fold, found_crossing, c),

@@ -14,6 +14,7 @@ flat.
 """
 
 import math
+import os
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -25,7 +26,9 @@ from .._misc.custom_types import Array, Bool, Float
 from .._misc.repr import pretty_repr
 from .._wheelset.params import WheelsetParams
 from .objectives import AbstractObjective
+from .pareto_checkpoint import _FrontCheckpoint, front_config
 from .tune import tune
+from .tune_problem import _check_where
 from .tune_types import Constraint, TuneResult
 
 
@@ -135,6 +138,7 @@ def pareto_front(
     ctol: float = 1e-8,
     max_steps: int = 100,
     progress: bool = True,
+    checkpoint: str | os.PathLike | None = None,
 ) -> ParetoFront:
     r"""The Pareto front of `objective` against `constraint` over the parameters
     `where` selects: for each of `targets`, `objective` optimised subject to
@@ -158,6 +162,11 @@ def pareto_front(
     - `at_least`: the constraint is `constraint >= target` (else `<=`).
     - `constraint_scale`: the constraint's size for its tolerance (default: each
         target's magnitude).
+    - `checkpoint`: a directory. Each target's result is written there when its
+        solve ends; a later call with the same arguments (the same targets, or more
+        after them) reads the finished ones back and goes on from the first target
+        not finished, with the same results as an uninterrupted run. A directory
+        written by other arguments is refused, naming what differs.
 
     **Returns:** a [`jaxwheel.ParetoFront`][]. A solve that did not converge is
     reported (`converged`) and warned about by `tune`; the next one still starts
@@ -188,10 +197,29 @@ def pareto_front(
         constraint, AbstractObjective
     ):
         raise TypeError("objective and constraint must be jw.AbstractObjective.")
+    settings = dict(
+        maximize=bool(maximize),
+        at_least=bool(at_least),
+        constraint_scale=constraint_scale,
+        bounds={k: [float(v) for v in b] for k, b in (bounds or {}).items()},
+        typical={k: float(v) for k, v in (typical or {}).items()},
+        static_at_least_kinetic=bool(static_at_least_kinetic),
+        gtol=float(gtol),
+        ctol=float(ctol),
+        max_steps=int(max_steps),
+    )
+    store = _FrontCheckpoint(
+        checkpoint,
+        None
+        if checkpoint is None
+        else front_config(
+            objective, constraint, params, _check_where(params, where), settings
+        ),
+    )
     start = params
     results = []
     scale = None
-    for t in targets:
+    for k, t in enumerate(targets):
         con = Constraint(
             constraint,
             lower=t if at_least else None,
@@ -199,21 +227,24 @@ def pareto_front(
             scale=constraint_scale,
             name=constraint.name,
         )
-        res = tune(
-            objective,
-            start,
-            where,
-            bounds=bounds,
-            maximize=maximize,
-            constraints=[con],
-            typical=typical,
-            objective_scale=scale,
-            static_at_least_kinetic=static_at_least_kinetic,
-            gtol=gtol,
-            ctol=ctol,
-            max_steps=max_steps,
-            progress=progress,
-        )
+        res = store.load(k, t)
+        if res is None:
+            res = tune(
+                objective,
+                start,
+                where,
+                bounds=bounds,
+                maximize=maximize,
+                constraints=[con],
+                typical=typical,
+                objective_scale=scale,
+                static_at_least_kinetic=static_at_least_kinetic,
+                gtol=gtol,
+                ctol=ctol,
+                max_steps=max_steps,
+                progress=progress,
+            )
+            store.save(k, t, res)
         results.append(res)
         # the next solve starts where this one ended, before any restoration of
         # feasibility: the solves stay the same whether a point is restored or not
