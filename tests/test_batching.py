@@ -88,8 +88,14 @@ def test_state_jacobian_under_vmap_over_speed():
         return jax.jacfwd(lambda z: jw.return_map(P.replace(speed=speed), z)[0])(Z)
 
     batched = jax.vmap(jac)(SPEEDS[:2])
+    # the references inside a jit, with XLA's default emitters as the batch: an eager
+    # one-lane call compiles with the classic ones (`jaxwheel._misc.compile`), and
+    # then the two take other steps and agree to the map's tolerance (2e-9), not
+    # to rounding. Inside the jit the steps are the same and the program another:
+    # measured 1.6e-11 relative; bound 1e-10
     for i in range(2):
-        np.testing.assert_allclose(batched[i], jac(SPEEDS[i]), rtol=1e-12, atol=1e-15)
+        reference = jax.jit(jac)(SPEEDS[i])
+        np.testing.assert_allclose(batched[i], reference, rtol=1e-10, atol=1e-13)
 
 
 def test_vmap_over_a_shared_option_falls_back_and_is_right():

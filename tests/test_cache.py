@@ -101,8 +101,11 @@ def test_second_process_reads_the_compiled_kernels(tmp_path):
     assert first["dir"] == str(cache)
     assert first["hits"] == 0 and first["misses"] >= 1
     written = sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache"))
-    # the event-driven integrator's loop (several seconds to compile) is among them
-    assert any(name.startswith("jit__run_lanes-") for name in written)
+    # the event-driven integrator's loop (several seconds to compile) is among them:
+    # one lane's, compiled as `_one_lane` (the analyses' emitters), or a batch's
+    assert any(
+        name.startswith(("jit__one_lane-", "jit__run_lanes-")) for name in written
+    )
     second = _run(env)
     assert second["hits"] >= 1
     # no more compiles than the first process (a small kernel whose compile time

@@ -60,3 +60,47 @@ def test_both_emitters_give_the_hopf_speed():
     np.testing.assert_allclose(float(here.parameter), child["speed"], rtol=1e-12)
     # docs/model.md's reference value, at its tolerance
     np.testing.assert_allclose(child["speed"], 44.3788, atol=1e-4)
+
+
+def test_one_lane_of_the_loop_takes_the_analysis_options(monkeypatch):
+    # an eager call of one lane (and its jax.jacfwd, which batches only the
+    # tangents) compiles the loop through `_one_lane`, where the classic emitters
+    # apply; under a jax.vmap of the start or the parameters it runs as a native
+    # batch with XLA's default. The lane is the same either way, to the
+    # integration's tolerance: measured 6e-16 in the section points (rtol 1e-12)
+    # and 1.9e-9 in the return map's Jacobian (its rtol 1e-10, entries up to 3.3);
+    # bounds 1e-10 and 1e-8
+    import jax
+    import jax.numpy as jnp
+
+    seen = []
+    real = jw_compile._AnalysisJit._get
+
+    def spy(self, top):
+        seen.append((self._fun.__name__, top))
+        return real(self, top)
+
+    monkeypatch.setattr(jw_compile._AnalysisJit, "_get", spy)
+    x0 = jnp.array([0.01, 0.0, 0.0, 0.0])
+    tol = dict(rtol=1e-12, atol=1e-12)
+
+    def sec(v):
+        return jw.poincare(jw.WheelsetParams(speed=v), x0, n_points=4, **tol).points
+
+    one = sec(50.0)
+    assert seen == [("_one_lane", True)]
+    seen.clear()
+    both = jax.vmap(sec)(jnp.array([50.0, 52.0]))
+    assert seen == []  # the native batch
+    np.testing.assert_allclose(both[0], one, rtol=0, atol=1e-10)
+    z = jnp.array([0.0223797, 0.0026445, -0.461615])
+
+    def ret(z, v=50.0):
+        return jw.return_map(jw.WheelsetParams(speed=v), z)[0]
+
+    jac = jax.jacfwd(ret)(z)
+    assert seen == [("_one_lane", True)]
+    seen.clear()
+    jacs = jax.vmap(jax.jacfwd(ret), in_axes=(None, 0))(z, jnp.array([50.0, 52.0]))
+    assert seen == []
+    np.testing.assert_allclose(jacs[0], jac, rtol=0, atol=1e-8)

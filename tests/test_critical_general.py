@@ -129,7 +129,8 @@ def test_vehicle_critical_speed_derivative_against_central_differences(vehicle):
         )
 
 
-# notebook 08's 70 m/s solve ended here (notebooks/figures/08_pareto.json)
+# the run of notebook 08 before the flange (its critical speed the first fold, on the
+# vehicle without one): its 70 m/s solve ended here
 END70 = dict(
     static_friction=3798.769598685749,
     kinetic_friction=1073.0715562416062,
@@ -301,3 +302,55 @@ def test_floor_search_steps_across_a_grazing_crossing_sliding_point():
     assert np.all((above > 1.02e-3) & (above < 1.03e-3)), above
     assert np.all((below > 0.975e-3) & (below < 0.985e-3)), below
     np.testing.assert_allclose(at, 1e-3, rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow  # ~1.5 min: the searches' and the comfort's compiles, 2 s a point
+def test_notebook_08_front_reproduces_from_the_current_code():
+    # The gallery's front (notebooks/figures/08_pareto.json, `python
+    # docs/make_figures.py 08`) recomputed at its 62 m/s point as the notebook
+    # evaluates it: V*(1 mm) of the flanged vehicle, warm-started from the default
+    # vehicle's fold at 75 m/s, and a_w at 50 m/s over 4 s of the ERRI low track
+    # (seed 0) after 1 s, at every point. Each solve ended on its constraint
+    # (restored), so V* is its target (to 3e-5 m/s above). Measured agreement with
+    # the JSON: 1e-13 m/s and 5e-13 relative (the notebook evaluated inside tune's
+    # kernels, other programs); bounds 1e-8 and 1e-10. Also stated in README: the
+    # points rise with the target, and every optimum has F_s = F_k.
+    import pathlib
+
+    front = json.loads(
+        (
+            pathlib.Path(__file__).parents[1] / "notebooks/figures/08_pareto.json"
+        ).read_text()
+    )
+    points = front["points"]
+    assert [pt["target"] for pt in points] == [58.0, 62.0, 66.0, 70.0]
+    values = [pt["value"] for pt in points]
+    assert np.all(np.diff(values) > 0), values
+    for pt in points:
+        assert pt["constraint_value"] >= pt["target"] * (1 - 1e-6)
+        fs, fk = pt["optimum"]["static_friction"], pt["optimum"]["kinetic_friction"]
+        assert 0 <= fs - fk < 1e-3 * fk, pt["optimum"]
+    np.testing.assert_allclose(values, [0.2210, 0.2729, 0.3385, 0.4776], atol=5e-5)
+    flange = jw.systems.Flange()
+    p = jw.WheelsetParams()
+    cs = jw.critical_speed(
+        jw.systems.Vehicle(p, flange=flange), start_speed=75.0, hopf=False
+    )
+    stability = jw.NonlinearCriticalSpeed(
+        system=jw.systems.Vehicle(p, flange=flange),
+        start=cs,
+        search=jw.FoldSearch(hunting_amplitude=1e-3),
+    )
+    track = jw.track_irregularity(jw.ERRISpectrum(level="low"), 0)
+    comfort = jw.ComfortMeasure(
+        "weighted_rms",
+        jw.systems.Vehicle(p, track=track, flange=flange),
+        speed=50.0,
+        duration=4.0,
+        transient=1.0,
+    )
+    for pt in points:
+        q = p.replace(**pt["optimum"])
+        assert abs(float(stability(q)) - pt["constraint_value"]) < 1e-8
+        assert abs(pt["constraint_value"] - pt["target"]) < 1e-4
+        np.testing.assert_allclose(float(comfort(q)), pt["value"], rtol=1e-10)

@@ -135,11 +135,13 @@ CHECKS = {
     ],
     EXAMPLE: [
         # the run's own section point (rtol 1e-7, 100 s transient), rounded; at this
-        # tolerance it is 1.6e-6 from the docs/model.md reference [0.0223797, 0,
+        # tolerance it is 4e-7 from the docs/model.md reference [0.0223797, 0,
         # 0.00264452, -0.461615] in psidot (test_simulate.py checks the reference to
-        # 1e-6 at a tighter tolerance)
+        # 1e-6 at a tighter tolerance). Its last digits follow the run's rounding: one
+        # lane compiled with the classic emitters (`jaxwheel._misc.compile`) moved
+        # them from [0.0223796, ..., -0.461613], 1.6e-6 from the reference
         Stated(
-            "[0.0223796, 0, 0.0026445, -0.461613], 0.194144 s",
+            "[0.0223797, 0, 0.0026445, -0.461615], 0.194144 s",
             "[*sec.points[0], sec.return_times[0]]",
         ),
         Stated("50: every lane", "sweep.num_points.min()"),
@@ -406,6 +408,11 @@ README_NUMBERS = {
         v: "tests/test_critical_general.py::"
         "test_floor_search_steps_across_a_grazing_crossing_sliding_point"
         for v in ("62.1072", "61.9958", "57.32")
+    },
+    **{
+        v: "tests/test_critical_general.py::"
+        "test_notebook_08_front_reproduces_from_the_current_code"
+        for v in ("0.2210", "0.2729", "0.3385", "0.4776")
     },
     **{
         v: "tests/test_vehicle.py::test_flange_force_is_the_dead_band_spring_smoothed"

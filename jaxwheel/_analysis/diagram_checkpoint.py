@@ -85,6 +85,28 @@ def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def check_config(directory, meta, config: dict, text: str, what: str) -> None:
+    """Refuse a checkpoint `directory` whose `meta` file (`config.json`) holds another
+    configuration than `text` (`config` as JSON), naming the fields that differ;
+    `what` names the run ("diagram", "front")."""
+    stored = meta.read_text()
+    if stored == text:
+        return
+    try:
+        old = json.loads(stored)
+    except ValueError as e:
+        raise ValueError(
+            f"checkpoint {directory}: {meta.name} is not readable ({e}); "
+            "delete the directory or use another one."
+        ) from None
+    fields = ", ".join(_differences(old, config)) if isinstance(old, dict) else ""
+    raise ValueError(
+        f"checkpoint {directory} belongs to a different {what}: "
+        f"{fields or 'its configuration'} differ(s) from this call; use another "
+        "directory (or the same arguments)."
+    )
+
+
 # Whatever reading a damaged .npz raises: a truncated zip, a short member, a bad
 # header, a missing member.
 _UNREADABLE = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error)
@@ -113,7 +135,7 @@ class _Checkpoint:
         text = json.dumps(config, sort_keys=True)
         self.hash = hashlib.sha256(text.encode()).hexdigest()
         if meta.exists():
-            self._check_config(meta, config, text)
+            check_config(self.directory, meta, config, text, "diagram")
         else:
             _write_atomic(meta, text)
         for kind, chunks in layout.items():
@@ -124,24 +146,6 @@ class _Checkpoint:
             for path in sorted(self.directory.glob(f"{kind}_[0-9]*[0-9].npz")):
                 if int(path.stem.rsplit("_", 1)[1]) >= len(chunks):
                     self._verify_stray(path)
-
-    def _check_config(self, meta, config, text):
-        stored = meta.read_text()
-        if stored == text:
-            return
-        try:
-            old = json.loads(stored)
-        except ValueError as e:
-            raise ValueError(
-                f"checkpoint {self.directory}: {meta.name} is not readable ({e}); "
-                "delete the directory or use another one."
-            ) from None
-        fields = ", ".join(_differences(old, config)) if isinstance(old, dict) else ""
-        raise ValueError(
-            f"checkpoint {self.directory} belongs to a different diagram: "
-            f"{fields or 'its configuration'} differ(s) from this call; use another "
-            "directory (or the same arguments)."
-        )
 
     def _read(self, path):
         """The chunk's arrays and its record, or the reason it cannot be read."""

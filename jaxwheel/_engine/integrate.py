@@ -37,6 +37,7 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
+from .._misc.compile import analysis_jit, unbatched
 from .._misc.traced import traced_float, traced_int, traced_numbers
 from .batching import batched_call
 from .friction_system import AbstractDryFrictionSystem
@@ -576,6 +577,18 @@ def run_lanes(
     alg = traced_numbers(alg)
     lanes = (x0, t0, t_end, mode0, dt0, transient, num_target)
     shared = (save_ts, section, alg, opts)
+    if x0.shape[0] == 1 and unbatched((system, lanes)):
+        return _one_lane(system, lanes, shared, system_per_lane)
+    return batched_call(_run_lanes, system, lanes, shared, system_per_lane)
+
+
+@analysis_jit
+def _one_lane(system, lanes, shared, system_per_lane):
+    # One lane, not under a vmap of its start or parameters (a `simulate`,
+    # `poincare` or `return_map` of one start, and its `jax.jacfwd`): compiled with
+    # the analyses' classic emitters, which XLA compiles in 2.8 against 6.5 s for a
+    # `poincare` (the same run time, 0.07 s). Batches keep XLA's default, which
+    # runs them faster (`jaxwheel._misc.compile`).
     return batched_call(_run_lanes, system, lanes, shared, system_per_lane)
 
 

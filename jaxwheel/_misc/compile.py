@@ -8,7 +8,12 @@ one core, the same program each way (classic / MLIR emitters): `hunting_cycle`
 compiled in 28.3 / 43.9 s and ran in 0.113 / 0.155 s; `critical_speed` 40.0 / 49.5 s
 and 0.37 / 0.57 s; a scalar `simulate` 3.1 / 8.1 s. Batched integration is left to
 XLA's default (`simulate`, `poincare`, `diagram`): there the MLIR emitters run
-faster (8 lanes: 8.7 against 15.2 ms per lane; 64 lanes: 3.1 against 3.5).
+faster (8 lanes: 8.7 against 15.2 ms per lane; 64 lanes: 3.1 against 3.5). One
+lane of the loop called eagerly, not under a `jax.vmap` of its start or parameters (a
+`simulate`, `poincare` or `return_map` of one start, and their `jax.jacfwd`), takes
+the classic emitters too (`jaxwheel._engine.integrate`, `unbatched`): its first call
+ran in 5.6 against 8.7 s (`poincare`) and 16.1 against 22.8 s (`jax.jacfwd` of
+`return_map`), tracing included, and then runs alike.
 
 The two emitters round differently in the last bits (the same program, the same
 operations, other instructions), so a result computed both ways agrees to its
@@ -61,6 +66,23 @@ def _top_level() -> bool:
             trace = trace.parent_trace
         return isinstance(trace, core.EvalTrace)
     except Exception:  # another JAX's internals: no options
+        return False
+
+
+def unbatched(tree) -> bool:
+    """Whether no array of `tree` carries a batch axis of an enclosing `jax.vmap`,
+    looking through forward-mode tangents (`jax.jacfwd` batches only the tangents:
+    its primal is not batched)."""
+    try:
+        from jax._src.interpreters import ad, batching
+
+        for leaf in jax.tree.leaves(tree):
+            while isinstance(leaf, ad.JVPTracer):
+                leaf = leaf.primal
+            if isinstance(leaf, batching.BatchTracer):
+                return False
+        return True
+    except Exception:  # another JAX's internals: treat as batched (the default)
         return False
 
 

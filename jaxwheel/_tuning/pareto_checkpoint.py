@@ -13,7 +13,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .._analysis.diagram_checkpoint import _differences
+from .._analysis.diagram_checkpoint import check_config
 from .._misc.user_warning import warn_user
 from .tune_types import TuneResult
 
@@ -43,22 +43,7 @@ class _FrontCheckpoint:
         if not meta.exists():
             _write_atomic(meta, text.encode())
             return
-        stored = meta.read_text()
-        if stored == text:
-            return
-        try:
-            old = json.loads(stored)
-        except ValueError as e:
-            raise ValueError(
-                f"checkpoint {self.directory}: config.json is not readable ({e}); "
-                "delete the directory or use another one."
-            ) from None
-        fields = ", ".join(_differences(old, config)) if isinstance(old, dict) else ""
-        raise ValueError(
-            f"checkpoint {self.directory} belongs to a different front: "
-            f"{fields or 'its configuration'} differ(s) from this call; use another "
-            "directory (or the same arguments)."
-        )
+        check_config(self.directory, meta, config, text, "front")
 
     def _path(self, index: int) -> pathlib.Path:
         return self.directory / f"point_{index:05d}.pkl"
