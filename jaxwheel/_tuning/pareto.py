@@ -200,7 +200,7 @@ def pareto_front(
     settings = dict(
         maximize=bool(maximize),
         at_least=bool(at_least),
-        constraint_scale=constraint_scale,
+        constraint_scale=None if constraint_scale is None else float(constraint_scale),
         bounds={k: [float(v) for v in b] for k, b in (bounds or {}).items()},
         typical={k: float(v) for k, v in (typical or {}).items()},
         static_at_least_kinetic=bool(static_at_least_kinetic),

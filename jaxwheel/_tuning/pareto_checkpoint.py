@@ -18,8 +18,16 @@ from .._misc.user_warning import warn_user
 from .tune_types import TuneResult
 
 
-# Whatever reading a damaged pickle raises.
-_UNREADABLE = (OSError, EOFError, pickle.UnpicklingError, AttributeError, ValueError)
+# Whatever reading a damaged pickle raises (ImportError: one written by a jaxwheel
+# whose classes have moved).
+_UNREADABLE = (
+    OSError,
+    EOFError,
+    pickle.UnpicklingError,
+    AttributeError,
+    ValueError,
+    ImportError,
+)
 
 
 class _FrontCheckpoint:
