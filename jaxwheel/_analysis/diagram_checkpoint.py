@@ -14,6 +14,7 @@ import jax.tree_util as jtu
 import numpy as np
 
 from .._engine.solver import EventDrivenSolver
+from .._misc.files import write_atomic
 from .._misc.user_warning import warn_user
 from .._wheelset.params import field_names, WheelsetParams
 
@@ -137,7 +138,7 @@ class _Checkpoint:
         if meta.exists():
             check_config(self.directory, meta, config, text, "diagram")
         else:
-            _write_atomic(meta, text)
+            write_atomic(meta, lambda tmp: pathlib.Path(tmp).write_text(text))
         for kind, chunks in layout.items():
             for index, (indices, count) in enumerate(chunks):
                 arrays = self._verify(kind, index, indices, count)
@@ -201,16 +202,17 @@ class _Checkpoint:
 
     def save(self, kind, index, arrays):
         if self.directory is not None:
-            path = self._path(kind, index)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(
-                tmp,
-                **{f"a{i}": a for i, a in enumerate(arrays)},
-                config_hash=np.str_(self.hash),
-                indices=self.layout[kind][index][0],
-                num_arrays=len(arrays),
+            # atomic: an interrupted write leaves no chunk
+            write_atomic(
+                self._path(kind, index),
+                lambda tmp: np.savez(
+                    tmp,
+                    **{f"a{i}": a for i, a in enumerate(arrays)},
+                    config_hash=np.str_(self.hash),
+                    indices=self.layout[kind][index][0],
+                    num_arrays=len(arrays),
+                ),
             )
-            tmp.replace(path)  # atomic: an interrupted write leaves no chunk
         return arrays
 
 
@@ -219,9 +221,3 @@ def _span(indices) -> str:
     if indices.size == 0:
         return "[]"
     return f"{int(indices[0])}..{int(indices[-1])}"
-
-
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)

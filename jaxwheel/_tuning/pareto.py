@@ -197,25 +197,24 @@ def pareto_front(
         constraint, AbstractObjective
     ):
         raise TypeError("objective and constraint must be jw.AbstractObjective.")
-    settings = dict(
-        maximize=bool(maximize),
-        at_least=bool(at_least),
-        constraint_scale=None if constraint_scale is None else float(constraint_scale),
-        bounds={k: [float(v) for v in b] for k, b in (bounds or {}).items()},
-        typical={k: float(v) for k, v in (typical or {}).items()},
-        static_at_least_kinetic=bool(static_at_least_kinetic),
-        gtol=float(gtol),
-        ctol=float(ctol),
-        max_steps=int(max_steps),
-    )
-    store = _FrontCheckpoint(
-        checkpoint,
-        None
-        if checkpoint is None
-        else front_config(
-            objective, constraint, params, _check_where(params, where), settings
-        ),
-    )
+    config = None
+    if checkpoint is not None:
+        config = front_config(
+            objective,
+            constraint,
+            params,
+            _check_where(params, where),
+            maximize=maximize,
+            at_least=at_least,
+            constraint_scale=constraint_scale,
+            bounds=bounds or {},
+            typical=typical or {},
+            static_at_least_kinetic=static_at_least_kinetic,
+            gtol=gtol,
+            ctol=ctol,
+            max_steps=max_steps,
+        )
+    store = _FrontCheckpoint(checkpoint, config)
     start = params
     results = []
     scale = None

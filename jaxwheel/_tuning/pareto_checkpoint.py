@@ -14,6 +14,7 @@ import jax
 import numpy as np
 
 from .._analysis.diagram_checkpoint import check_config
+from .._misc.files import write_atomic
 from .._misc.user_warning import warn_user
 from .tune_types import TuneResult
 
@@ -49,7 +50,7 @@ class _FrontCheckpoint:
         self.hash = hashlib.sha256(text.encode()).hexdigest()
         meta = self.directory / "config.json"
         if not meta.exists():
-            _write_atomic(meta, text.encode())
+            write_atomic(meta, lambda tmp: pathlib.Path(tmp).write_text(text))
             return
         check_config(self.directory, meta, config, text, "front")
 
@@ -94,13 +95,8 @@ class _FrontCheckpoint:
             "target": float(target),
             "result": jax.tree.map(np.asarray, result),
         }
-        _write_atomic(self._path(index), pickle.dumps(record))
-
-
-def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+        data = pickle.dumps(record)
+        write_atomic(self._path(index), lambda tmp: pathlib.Path(tmp).write_bytes(data))
 
 
 def _describe(x):
@@ -129,12 +125,14 @@ def _describe(x):
     return type(x).__qualname__
 
 
-def front_config(objective, constraint, params, where, settings: dict) -> dict:
-    """What a front's solves depend on, as JSON (without the targets)."""
+def front_config(objective, constraint, params, where, **settings) -> dict:
+    """What a front's solves depend on, as JSON (without the targets): the
+    objectives, the start, the free parameters' names `where` and the solves'
+    `settings` (bounds, tolerances, ...)."""
     return {
         "objective": _describe(objective),
         "constraint": _describe(constraint),
         "params": _describe(params),
         "where": list(where),
-        **settings,
+        **_describe(settings),
     }

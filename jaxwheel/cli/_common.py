@@ -13,6 +13,7 @@ import tempfile
 
 import numpy as np
 
+from .._misc.files import write_atomic
 from .._wheelset.params import parse_sets as _parse_sets, WheelsetParams
 
 
@@ -297,26 +298,6 @@ def prepare_output(path: str | None, option: str, kind: str = "data"):
     os.close(fd)
     os.unlink(probe)
     return p
-
-
-def write_atomic(path: pathlib.Path, write) -> None:
-    """`write(tmp)` to a temporary file next to `path`, then rename it onto `path`
-    (`os.replace`): an interrupted or failing write leaves no partial file and never
-    destroys an older one."""
-    fd, tmp = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix
-    )
-    os.close(fd)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_figure(fig, path: pathlib.Path, **kwargs) -> None:
