@@ -208,15 +208,21 @@ def test_floquet_multipliers_monodromy_and_half_map(orbit50, orbit55):
 
 def test_untrustworthy_multipliers_warn_and_no_retrace(orbit50):
     # the AUTO-style accuracy check: a tolerance below the achieved trivial-multiplier
-    # error (~1e-7 at rtol 1e-10) warns; a new speed reuses the compiled integrator
-    from jaxwheel._periodic.shooting import _kernel
+    # error (~1e-7 at rtol 1e-10) warns; a new speed and a new tolerance reuse the
+    # compiled integrator, the host-driven Newton iteration and the analysis kernels
+    from jaxwheel._periodic.orbit import _flow_direction, _period_events
+    from jaxwheel._periodic.shooting import _host_iteration, _kernel
 
-    size = _kernel._cached._cache_size()
+    kernels = (_kernel, _host_iteration, _period_events, _flow_direction)
+    sizes = [f._cached._cache_size() for f in kernels]
+    assert min(sizes) >= 1  # orbit50 compiled each of them
     with pytest.warns(UserWarning, match="not trustworthy"):
         orbit = periodic_orbit(
-            P.replace(speed=50.5), Z50, shooting=Shooting(trivial_tolerance=1e-12)
+            P.replace(speed=50.5),
+            Z50,
+            shooting=Shooting(trivial_tolerance=1e-12, newton_rtol=2e-9),
         )
-    assert _kernel._cached._cache_size() == size
+    assert [f._cached._cache_size() for f in kernels] == sizes
     assert float(orbit.trivial_error) > 1e-12 and bool(orbit.stable)
 
 
@@ -271,7 +277,8 @@ def test_stick_cycle_at_44_48(orbit4448):
 
 def test_orbit_cycle_view_is_hunting_cycle(orbit4448):
     # one shooting: `periodic_orbit(...).cycle` and `hunting_cycle` run the same
-    # damped Newton from the same guess, so the point agrees to round-off; the
+    # damped Newton iteration (`_newton_update`; driven from the host there, in a
+    # while_loop here) from the same guess, so the point agrees to round-off; the
     # Jacobian comes from two integrations of the tangents (host kernel with five,
     # JAX measure with four) at 1e-10, so 1e-7 relative covers both
     view = orbit4448.cycle

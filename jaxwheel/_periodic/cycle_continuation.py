@@ -124,25 +124,17 @@ class _Continuer:
 
     def correct(self, u_pred, normal):
         """Newton on F = 0, normal . (u - u_pred) = 0 (the damped Newton of
-        `jaxwheel._periodic.shooting`, in JAX); returns (u, ev, steps) or None."""
+        `jaxwheel._periodic.shooting`, from the host); returns (u, ev, steps) or
+        None."""
         sh = eqx.tree_at(
             lambda s: s.max_iterations, self.sh, int(self.alg.max_corrector_steps)
         )
-        u, steps, result = _correct(
-            jnp.asarray(u_pred, dtype=float),
-            jnp.asarray(normal, dtype=float),
-            self.params,
-            self.where,
-            self.k,
-            sh,
+        u, steps, result, ev = _correct(
+            u_pred, normal, self.params, self.dparams, self.where, self.k, sh
         )
-        if int(result) != 0:
+        if result != 0 or not ev.ok:
             return None
-        u = np.asarray(u)
-        ev = self.evaluate(u)
-        if not ev.ok:
-            return None
-        return u, ev, int(steps)
+        return u, ev, steps
 
     def point(self, u, ev, t_prev, w_prev, orbit=True, warn=False) -> _Point:
         a = np.concatenate([self.jacobian(ev), (w_prev * t_prev)[None, :]], axis=0)

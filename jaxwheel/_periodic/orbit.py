@@ -65,13 +65,14 @@ from .._engine.solution import RESULTS
 from .._engine.system import AbstractFilippovSystem, as_system, state_size
 from .._misc.compile import analysis_jit
 from .._misc.repr import pretty_repr
-from .._misc.traced import as_float_leaves, traced_numbers
+from .._misc.traced import as_float_leaves
 from .._misc.user_warning import warn_user
 from .._wheelset.params import check_params, WheelsetParams
 from .hunting_cycle import cycle_result, HuntingCycle
 from .shooting import (
     _Run,
-    newton,
+    Linearization,
+    newton_on_host,
     period_events,
     run_lane,  # noqa: F401 (re-exported for the older import path)
     section_jacobian,
@@ -125,6 +126,7 @@ class _MapEval:
         self.run = run
         self.k = k
         self.params = params
+        self.period_events = None  # `_events`, when asked for
         self.ok = run.ok and run.count >= k
         if not self.ok:
             return
@@ -294,18 +296,40 @@ def _by_modulus(values):
     return values[np.argsort(-np.abs(values), kind="stable")]
 
 
+@analysis_jit
+def _period_events(times, modes, states, num_events, mode0, period, system, kinds):
+    return period_events(times, modes, states, num_events, mode0, period, system, kinds)
+
+
 def _events(ev: _MapEval, params):
-    run = ev.run
-    return period_events(
-        run.event_times,
-        run.event_modes,
-        run.event_states,
-        len(run.event_times),
-        run.mode0,
-        ev.period,
-        as_system(params, check=False),
-        run.event_kinds,
-    )
+    """`period_events` of the run, in one small kernel on the kernel's fixed-length
+    record (eagerly, each of its operations compiled once per event count), cut to
+    the run's events."""
+    if ev.period_events is None:
+        raw = ev.run.padded
+        e = _period_events(
+            raw.event_times,
+            raw.event_modes,
+            raw.event_states,
+            raw.num_events,
+            raw.mode0,
+            np.asarray(ev.period),
+            as_system(params, check=False),
+            raw.event_kinds,
+        )
+        n = len(ev.run.event_times)
+        ev.period_events = jtu.tree_map(lambda a: np.asarray(a)[:n], e)
+    return ev.period_events
+
+
+@analysis_jit
+def _flow_direction(system, x, mode):
+    """The field at the state `x` in `mode` (for a system without contacts, the
+    side of `x`), as one array."""
+    x = tuple(x[i] for i in range(x.shape[-1]))
+    if isinstance(system, AbstractDryFrictionSystem):
+        return jnp.stack(system.vector_field(jnp.zeros_like(x[0]), x, mode))
+    return jnp.stack(system.field(x, jnp.sign(x[1])))
 
 
 def _stick_segments(ev: _MapEval, params):
@@ -424,29 +448,54 @@ def _section_maps_tangent(ev: _MapEval, params, dparams):
     return dz if np.any(dz != 0) else None
 
 
-@analysis_jit
-def _correct_kernel(u_pred, normal, params, where, k: int, alg: Shooting):
-    params = jax.lax.stop_gradient(params)
-    sol = newton(u_pred, normal, normal @ u_pred, params, where, k, alg)
-    return sol.u, sol.steps, sol.result
+def _linearization(ev: _MapEval, mu_column: bool) -> Linearization:
+    r"""The Newton iteration's view of a kernel run: $F$ and
+    $[D_zP^k - I,\ \partial_\mu P^k]$ (a zero last column where $\mu$ is no
+    parameter)."""
+    m = len(ev.z)
+    if not ev.ok:
+        return Linearization(
+            residual=np.full((m,), np.inf),
+            jacobian=np.zeros((m, m + 1)),
+            ok=np.asarray(False),
+        )
+    d_mu = ev.d_mu if mu_column else np.zeros(m)
+    jac = np.concatenate([ev.jacobian - np.eye(m), d_mu[:, None]], axis=1)
+    return Linearization(
+        residual=np.asarray(ev.residual, dtype=float),
+        jacobian=jac,
+        ok=np.asarray(True),
+    )
 
 
-def _correct(u_pred, normal, params, where, k: int, alg: Shooting):
-    # traced tolerances and times: a new value reuses the compiled Newton
-    return _correct_kernel(u_pred, normal, params, where, k, traced_numbers(alg))
+def _correct(u_pred, normal, params, dparams, where, k: int, alg: Shooting):
+    r"""Damped Newton on $F(z, \mu) = 0$, $n\cdot(u - u_\text{pred}) = 0$ from the
+    host, each iteration one run of the shooting kernel (`newton_on_host`); `where`
+    the lens of $\mu$ (None: $\mu$ is no parameter, and stays 0), `dparams` its
+    direction. Returns `(u, steps, result, ev)`, `ev` the `_MapEval` at `u`."""
+    u_pred = np.asarray(u_pred, dtype=float)
+    normal = np.asarray(normal, dtype=float)
+    m = len(u_pred) - 1
+
+    def linearize(u):
+        p = params if where is None else _set(params, where, u[m])
+        ev = _evaluate(u[:m], p, dparams, k, alg)
+        return _linearization(ev, where is not None), ev
+
+    sol, ev = newton_on_host(u_pred, normal, normal @ u_pred, linearize, alg)
+    return np.asarray(sol.u), int(sol.steps), int(sol.result), ev
 
 
 def _newton(z, params, dparams, k, alg: Shooting):
     """Newton on P^k(z) - z at fixed parameters (the damped Newton of
-    `jaxwheel._periodic.shooting`, in JAX), then the host's evaluation of the result;
-    returns (evaluation, steps, ok)."""
-    z = jnp.asarray(z, dtype=float)
-    u0 = jnp.concatenate([z, jnp.zeros((1,), z.dtype)])
-    e_mu = jnp.zeros((len(z) + 1,), z.dtype).at[-1].set(1.0)
-    u, steps, result = _correct(u0, e_mu, params, None, k, alg)
-    z = u[:-1]
-    ev = _evaluate(np.asarray(z), params, dparams, k, alg)
-    return ev, int(steps), bool(int(result) == 0) and ev.ok
+    `jaxwheel._periodic.shooting`); returns (evaluation at the solution, steps,
+    ok)."""
+    z = np.asarray(z, dtype=float)
+    u0 = np.concatenate([z, [0.0]])
+    e_mu = np.zeros(len(u0))
+    e_mu[-1] = 1.0
+    _, steps, result, ev = _correct(u0, e_mu, params, dparams, None, k, alg)
+    return ev, steps, result == 0 and ev.ok
 
 
 def _monodromy(ev: _MapEval, params, dparams, alg: Shooting):
@@ -489,12 +538,7 @@ def _orbit(
     x_tau, tau, m, ok, mode = _monodromy(ev, params, dparams, alg)
     eig, vec = np.linalg.eig(m)
     system = as_system(params, check=False)
-    x = tuple(jnp.asarray(x_tau))
-    if isinstance(system, AbstractDryFrictionSystem):
-        f = system.vector_field(jnp.zeros_like(x[0]), x, jnp.asarray(mode))
-    else:
-        f = system.field(x, float(np.sign(x_tau[1])))
-    f = np.asarray(jnp.stack(f))
+    f = np.asarray(_flow_direction(system, np.asarray(x_tau), np.asarray(mode)))
     align = np.abs(vec.conj().T @ f) / (np.linalg.norm(f) * np.linalg.norm(vec, axis=0))
     trivial = eig[int(np.argmax(align))]
     # |Mf - f|/|f| rather than |mu - 1|: at a fold the trivial and the critical

@@ -30,9 +30,17 @@ damped by backtracking: a trial $u + \lambda\Delta u$ is accepted when it return
 the section and its weighted residual
 $\|F_i/(\text{atol} + \text{rtol}|z_i|)\|_\infty$ falls by the Armijo factor
 $1 - 10^{-4}\lambda$ (or is already converged); otherwise $\lambda$ halves, eight
-times at most. Each iteration of the `lax.while_loop` evaluates the kernel once, so
-the compiled program holds one copy of it. Converged when the weighted residual is
-at most 1 (Deuflhard, *Newton Methods for Nonlinear Problems*, 2004, ch. 3).
+times at most. Converged when the weighted residual is at most 1 (Deuflhard,
+*Newton Methods for Nonlinear Problems*, 2004, ch. 3).
+
+**Two drivers of one iteration** (`_newton_update`). `newton` is a `lax.while_loop`
+whose body evaluates the kernel once, so the compiled program holds one copy of it;
+it is traceable (`hunting_cycle`, the critical speed, under `jax.vmap` and
+`jax.grad`). `newton_on_host` iterates from Python for the host-driven analyses
+(`periodic_orbit`, the continuation of cycles): each iteration is one run of the
+host kernel `_kernel`, the integration with tangents that their analysis of the
+converged orbit (monodromy, events) runs anyway, so a periodic orbit compiles one
+integration instead of two (a first `periodic_orbit` 14.6 against 24.2 s).
 """
 
 import equinox as eqx
@@ -59,6 +67,7 @@ from .._engine.system import (
 from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, Bool, Float, Int
 from .._misc.repr import pretty_repr
+from .._misc.traced import traced_numbers
 
 
 _Z = np.array([0, 2, 3])  # the wheelset's section coordinates in the state
@@ -327,6 +336,7 @@ class _Run:
     def __init__(self, out: _RunOutput):
         # slice on the host: a device slice would compile once per event count
         out = jtu.tree_map(np.asarray, out)
+        self.padded = out  # the kernel's fixed-length record, for jitted consumers
         n = int(out.num_events)
         self.x = out.x
         self.t = float(out.t)
@@ -618,6 +628,73 @@ def _direction(ev: CycleEval, u, c, d, sh: Shooting, hold=()):
     return scale * du
 
 
+_RUNNING, _DONE, _FAILED, _NO_FLOW = 0, 1, 2, 3
+
+
+def _newton_start(u0, ev0, active):
+    """The loop state `(u, ev, du, lam, steps, evals, status)` before the first
+    evaluation (which is at `u0` itself)."""
+    zero = jnp.asarray(0, jnp.int32)
+    status = jnp.where(active, _RUNNING, _FAILED).astype(jnp.int32)
+    return (u0, ev0, jnp.zeros_like(u0), jnp.asarray(1.0, u0.dtype), zero, zero, status)
+
+
+def _newton_trial(carry):
+    """Where the next evaluation is: `u` first, then `u + lam du`."""
+    u, _, du, lam, _, evals, _ = carry
+    return jnp.where(evals == 0, u, u + lam * du)
+
+
+def _newton_update(carry, trial, ev_t, c, d, sh: Shooting, hold, max_iterations):
+    """One iteration after the evaluation `ev_t` at `trial`: accept or halve, the
+    next direction, the status; returns the new loop state and whether `trial` was
+    accepted. `ev_t` needs `residual`, `jacobian` and `ok` (a `CycleEval` or a
+    `Linearization`)."""
+    u, ev, du, lam, steps, evals, status = carry
+    first = evals == 0
+    norm = jnp.where(first, jnp.inf, weighted_residual(ev, u, sh, hold))
+    norm_t = weighted_residual(ev_t, trial, sh, hold)
+    accept = ev_t.ok & (first | (norm_t <= (1 - 1e-4 * lam) * norm) | (norm_t <= 1))
+    constraint_ok = jnp.abs(c @ trial - d) <= 1e-10 * (
+        jnp.abs(d) + jnp.abs(c) @ jnp.abs(trial)
+    )
+    converged = accept & (norm_t <= 1) & constraint_ok
+    new_u = jnp.where(accept, trial, u)
+    new_ev = jtu.tree_map(lambda a, b: jnp.where(accept, a, b), ev_t, ev)
+    new_du = jnp.where(accept, _direction(ev_t, trial, c, d, sh, hold), du)
+    new_steps = steps + (accept & ~first).astype(jnp.int32)
+    new_lam = jnp.where(accept, 1.0, 0.5 * lam)
+    status = jnp.where(
+        converged,
+        _DONE,
+        jnp.where(
+            first & ~ev_t.ok,
+            _NO_FLOW,
+            jnp.where(
+                (new_lam < 2.0**-_MAX_HALVINGS) | (new_steps >= max_iterations),
+                _FAILED,
+                _RUNNING,
+            ),
+        ),
+    )
+    status = status.astype(jnp.int32)
+    return (new_u, new_ev, new_du, new_lam, new_steps, evals + 1, status), accept
+
+
+def _newton_solution(carry) -> NewtonSolution:
+    u, ev, _, _, steps, evals, status = carry
+    result = jnp.where(
+        status == _DONE,
+        RESULTS.successful._value,
+        jnp.where(
+            status == _NO_FLOW,
+            RESULTS.flow_failed._value,
+            RESULTS.newton_failed._value,
+        ),
+    )
+    return NewtonSolution(u=u, eval=ev, steps=steps, evaluations=evals, result=result)
+
+
 def newton(
     u0,
     c,
@@ -640,65 +717,64 @@ def newton(
     u0 = jnp.asarray(u0, dtype=float)
     c = jnp.asarray(c, dtype=u0.dtype)
     d = jnp.asarray(d, dtype=u0.dtype)
-    running, done, failed, no_flow = 0, 1, 2, 3
     empty = jax.eval_shape(lambda: evaluate(u0, params, where, k, sh))
     ev0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), empty)
 
-    def constraint_ok(u):
-        return jnp.abs(c @ u - d) <= 1e-10 * (jnp.abs(d) + jnp.abs(c) @ jnp.abs(u))
-
-    def cond(carry):
-        return carry[-1] == running
-
     def body(carry):
-        u, ev, du, lam, steps, evals, status = carry
-        first = evals == 0
-        trial = jnp.where(first, u, u + lam * du)
-        ev_t = evaluate(trial, params, where, k, sh, status == running)
-        norm = jnp.where(first, jnp.inf, weighted_residual(ev, u, sh, hold))
-        norm_t = weighted_residual(ev_t, trial, sh, hold)
-        accept = ev_t.ok & (first | (norm_t <= (1 - 1e-4 * lam) * norm) | (norm_t <= 1))
-        converged = accept & (norm_t <= 1) & constraint_ok(trial)
-        new_u = jnp.where(accept, trial, u)
-        new_ev = jtu.tree_map(lambda a, b: jnp.where(accept, a, b), ev_t, ev)
-        new_du = jnp.where(accept, _direction(ev_t, trial, c, d, sh, hold), du)
-        new_steps = steps + (accept & ~first).astype(jnp.int32)
-        new_lam = jnp.where(accept, 1.0, 0.5 * lam)
-        status = jnp.where(
-            converged,
-            done,
-            jnp.where(
-                first & ~ev_t.ok,
-                no_flow,
-                jnp.where(
-                    (new_lam < 2.0**-_MAX_HALVINGS) | (new_steps >= max_iterations),
-                    failed,
-                    running,
-                ),
-            ),
-        )
-        status = status.astype(jnp.int32)
-        return new_u, new_ev, new_du, new_lam, new_steps, evals + 1, status
+        trial = _newton_trial(carry)
+        ev_t = evaluate(trial, params, where, k, sh, carry[-1] == _RUNNING)
+        return _newton_update(carry, trial, ev_t, c, d, sh, hold, max_iterations)[0]
 
-    zero = jnp.asarray(0, jnp.int32)
-    status0 = jnp.where(active, running, failed).astype(jnp.int32)
-    init = (
-        u0,
-        ev0,
-        jnp.zeros_like(u0),
-        jnp.asarray(1.0, u0.dtype),
-        zero,
-        zero,
-        status0,
+    carry = _newton_start(u0, ev0, active)
+    carry = jax.lax.while_loop(lambda carry: carry[-1] == _RUNNING, body, carry)
+    return _newton_solution(carry)
+
+
+class Linearization(eqx.Module):
+    r"""$F$ and $[D_zP^k - I,\ \partial_\mu P^k]$ at one $u$, evaluated on the host
+    (`newton_on_host`); a failed evaluation has $F = \infty$ and a zero Jacobian, as
+    in `evaluate`."""
+
+    residual: Float[Array, " m"]
+    jacobian: Float[Array, "m m+1"]
+    ok: Bool[Array, ""]
+
+
+@analysis_jit
+def _host_iteration(carry, trial, lin, c, d, sh: Shooting, hold, max_iterations):
+    carry, accept = _newton_update(carry, trial, lin, c, d, sh, hold, max_iterations)
+    return carry, accept, _newton_trial(carry), _newton_solution(carry)
+
+
+def newton_on_host(u0, c, d, linearize, sh: Shooting, hold=()):
+    r"""The damped Newton of `newton`, iterated from the host: `linearize(u)` returns
+    a `Linearization` and any payload of its own (a `_MapEval`: one run of the
+    shooting kernel `_kernel`, the integration that a periodic orbit's analysis runs
+    too, so the orbit compiles one integration, not two). The iteration's own
+    arithmetic is the same function as `newton`'s, in one small kernel with traced
+    tolerances. Returns the `NewtonSolution` (its `eval` a `Linearization`) and the
+    payload of its `u` (of the first evaluation where none was accepted)."""
+    u0 = np.asarray(u0, dtype=float)
+    m = u0.shape[-1] - 1
+    ev0 = Linearization(
+        residual=np.zeros((m,)), jacobian=np.zeros((m, m + 1)), ok=np.asarray(False)
     )
-    u, ev, _, _, steps, evals, status = jax.lax.while_loop(cond, body, init)
-    result = jnp.where(
-        status == done,
-        RESULTS.successful._value,
-        jnp.where(
-            status == no_flow,
-            RESULTS.flow_failed._value,
-            RESULTS.newton_failed._value,
-        ),
+    # `_newton_start`'s state, built on the host: eager jnp operations would each
+    # compile a kernel of their own
+    zero = np.asarray(0, np.int32)
+    carry = (u0, ev0, np.zeros_like(u0), np.asarray(1.0), zero, zero, zero + _RUNNING)
+    args = (
+        np.asarray(c, dtype=float),
+        np.asarray(d, dtype=float),
+        traced_numbers(sh),
+        tuple(hold),
+        np.asarray(sh.max_iterations, np.int32),
     )
-    return NewtonSolution(u=u, eval=ev, steps=steps, evaluations=evals, result=result)
+    trial, payload = u0, None
+    while True:  # `newton`'s while_loop; the start state is running
+        lin, out = linearize(np.asarray(trial))
+        carry, accept, trial, solution = _host_iteration(carry, trial, lin, *args)
+        if payload is None or bool(accept):
+            payload = out
+        if int(carry[-1]) != _RUNNING:
+            return solution, payload
