@@ -219,12 +219,12 @@ def _locate_switch(
 
     def find_stick():
         def stick_value(s):
-            r = system.switching_force(step.dense(s))
+            r = _switching_force(system, step.dense(s))
             return jnp.where(
                 lane.mode == Mode.STICK, system.stick_bound - jnp.abs(r), slide_value(s)
             )
 
-        r0 = system.switching_force(lane.x)
+        r0 = _switching_force(system, lane.x)
         start = jnp.where(
             lane.mode == Mode.STICK, system.stick_bound - jnp.abs(r0), modef * lane.x[1]
         )
@@ -277,11 +277,11 @@ def _locate_contact_switch(
         # 512 lanes: the branch keeps XLA from fusing the creep law into every
         # consumer of the forces)
         def values(s):
-            return system._event_values(
-                lane.t + step.dt * s, step.dense(s), lane.mode, slipping_only
+            return _event_values(
+                system, lane.t + step.dt * s, step.dense(s), lane.mode, slipping_only
             )
 
-        start = system._event_values(lane.t, lane.x, lane.mode, slipping_only)
+        start = _event_values(system, lane.t, lane.x, lane.mode, slipping_only)
         return alg.event_location.find_first(values, step.svals, start, accept)
 
     # the stuck contacts' forces only when some lane of the batch has one (an
@@ -409,6 +409,32 @@ def _record_section(
     return sec_n, sec_x, sec_t, sec_r, sec_last
 
 
+# The system's functions that the loop body calls several times (the field at each
+# Runge-Kutta stage, the event functions at each sample and root-find iteration) as
+# inner jits: traced once per program, and their JVP and batching rules cached with
+# them, instead of traced (and transformed) at every call. XLA inlines them again,
+# so the compiled program and its results are the same (bitwise, measured); a first
+# `hunting_cycle` traced in 3.6 against 4.4 s.
+@eqx.filter_jit
+def _field(system, x, mode):
+    return system.field(x, mode)
+
+
+@eqx.filter_jit
+def _vector_field(system, t, x, mode):
+    return system.vector_field(t, x, mode)
+
+
+@eqx.filter_jit
+def _switching_force(system, x):
+    return system.switching_force(x)
+
+
+@eqx.filter_jit
+def _event_values(system, t, x, mode, slipping_only):
+    return system._event_values(t, x, mode, slipping_only)
+
+
 def _lane_step(
     lane: _Lane,
     system: AbstractFilippovSystem,
@@ -425,10 +451,10 @@ def _lane_step(
     active = ~lane.done
     timed = isinstance(system, AbstractDryFrictionSystem)
     if timed:
-        f = lambda t, x: system.vector_field(t, x, lane.mode)  # noqa: E731
+        f = lambda t, x: _vector_field(system, t, x, lane.mode)  # noqa: E731
     else:
         modef = lane.mode.astype(lane.t.dtype)
-        f = lambda x: system.field(x, modef)  # noqa: E731
+        f = lambda x: _field(system, x, modef)  # noqa: E731
     step = _take_step(lane, f, t_end, save_ts, alg, opts, timed)
     switch = _locate_switch(lane, system, step, alg)
     save_index, save_ys = _record_saves(lane, step, switch, save_ts, opts)
