@@ -762,7 +762,8 @@ def newton_on_host(u0, c, d, linearize, sh: Shooting, hold=()):
     # `_newton_start`'s state, built on the host: eager jnp operations would each
     # compile a kernel of their own
     zero = np.asarray(0, np.int32)
-    carry = (u0, ev0, np.zeros_like(u0), np.asarray(1.0), zero, zero, zero + _RUNNING)
+    running = np.asarray(_RUNNING, np.int32)  # an array: a numpy scalar is static
+    carry = (u0, ev0, np.zeros_like(u0), np.asarray(1.0), zero, zero, running)
     args = (
         np.asarray(c, dtype=float),
         np.asarray(d, dtype=float),
