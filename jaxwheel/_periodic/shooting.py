@@ -1,4 +1,4 @@
-r"""Shooting in JAX: one kernel and one damped Newton for every periodic-orbit task.
+r"""Shooting in JAX: the kernels and the one damped Newton of every periodic-orbit task.
 
 A period-$k$ orbit is a fixed point of the $k$-th return map on the section
 $\{x_2 = 0,\ x_1 \ge 0\}$ reached from $x_2 > 0$, in the section coordinates
