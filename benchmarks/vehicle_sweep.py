@@ -13,7 +13,7 @@ at the default 50-65 m/s only the vehicle's damper sticks): the like-for-like
 comparison of the stick handling.
 
     python benchmarks/vehicle_sweep.py [--lanes 64] [--time 30] [--n-points 2000]
-        [--speeds LO HI] [--flange] [--json FILE]
+        [--speeds LO HI] [--flange] [--rounds 5] [--json FILE]
 """
 
 import argparse
@@ -34,16 +34,23 @@ import numpy as np  # noqa: E402
 import jaxwheel as jw  # noqa: E402
 
 
-def _time(run):
+def _first(run):
     start = time.perf_counter()
     out = jax.block_until_ready(run())
-    first = time.perf_counter() - start
-    runs = []
-    for _ in range(2):
-        start = time.perf_counter()
-        out = jax.block_until_ready(run())
-        runs.append(time.perf_counter() - start)
-    return out, first - min(runs), min(runs)
+    return out, time.perf_counter() - start
+
+
+def _rounds(runs, rounds):
+    """The least of `rounds` timings of each run, the runs interleaved round by
+    round: a slow spell of the machine (this VM's runs differ by 10-20 % between
+    minutes) then falls on every job of that round, not on one job's ratio."""
+    best = [np.inf] * len(runs)
+    for _ in range(rounds):
+        for i, run in enumerate(runs):
+            start = time.perf_counter()
+            jax.block_until_ready(run())
+            best[i] = min(best[i], time.perf_counter() - start)
+    return best
 
 
 def main(argv=None):
@@ -69,6 +76,12 @@ def main(argv=None):
         "--flange",
         action="store_true",
         help="add the vehicle with its flange contact",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=5,
+        help="timed rounds, each running every job once (the least time counts)",
     )
     parser.add_argument("--json", default=None, help="write the numbers here")
     args = parser.parse_args(argv)
@@ -110,9 +123,11 @@ def main(argv=None):
         jobs.append(
             ("vehicle with flange (6 states)", vehicle(flange=jw.systems.Flange()), 6)
         )
+    firsts = [_first(run) for _, run, _ in jobs]
+    best = _rounds([run for _, run, _ in jobs], args.rounds)
     rows = {}
-    for name, run, dim in jobs:
-        sec, compile_s, run_s = _time(run)
+    for (name, run, dim), (sec, first), run_s in zip(jobs, firsts, best):
+        compile_s = first - run_s
         steps = float(np.sum(np.asarray(sec.stats.num_steps)))
         rows[name] = dict(
             dim=dim,
