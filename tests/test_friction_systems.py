@@ -272,3 +272,23 @@ def test_state_size_is_checked_and_bad_parameters_are_named():
         jw.systems.CoulombOscillator(1.0, 1.0, 0.1, 0.2)
     with pytest.raises(ValueError, match="coupling"):
         jw.systems.FrictionChain([1.0, 1.0], [1.0, 1.0], [], [0.1, 0.1], [0.1, 0.1])
+
+
+def test_a_field_that_cannot_be_compiled_is_named_at_construction():
+    # the kernels key their compiled code on a system's non-array values: one that
+    # does not hash (a set) is named when the system is made, not by JAX's hash
+    # error deep inside the first integration
+    class Tagged(jw.systems.CoulombOscillator):
+        tags: set = eqx.field(default_factory=lambda: {"a", "b"})
+
+    with pytest.raises(TypeError, match=r"Tagged\.tags holds a set"):
+        Tagged(1.0, 1.0, 0.3, 0.2)
+
+    class Labelled(jw.systems.CoulombOscillator):
+        tags: tuple = ("a", "b")  # hashable: accepted, and it integrates
+
+    traj = jw.simulate(Labelled(1.0, 1.0, 0.3, 0.2), [1.0, 0.0], 5.0)
+    plain = jw.simulate(
+        jw.systems.CoulombOscillator(1.0, 1.0, 0.3, 0.2), [1.0, 0.0], 5.0
+    )
+    np.testing.assert_array_equal(traj.event_times, plain.event_times)

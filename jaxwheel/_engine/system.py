@@ -17,6 +17,7 @@ $F_s - |R|$ starts positive and its zero is found.
 """
 
 import abc
+import dataclasses
 import enum
 import functools
 from typing import Any
@@ -114,6 +115,9 @@ class AbstractFilippovSystem(eqx.Module):
     # The number of state components (x0's last axis); a subclass with another
     # dimension sets it.
     state_size = 4
+
+    def __check_init__(self):
+        _check_compilable_fields(self)
 
     def section_state(self, z):
         r"""The state on the system's section of section coordinates `z`: the
@@ -248,7 +252,10 @@ def _field_spectral_radius(system, x, squarings: int = 10):
     $\rho = \lim \|J^{2^k}\|^{2^{-k}}$ with the matrix rescaled at each squaring (no
     eigenvalue solver: it runs per lane and on any backend). Mixed state units make
     $\|J\|$ a poor bound, but their effect on the estimate is raised to $2^{-k}$."""
-    system, x = jax.lax.stop_gradient((system, x))
+    # the arrays only: a system may hold other (hashable) values, a name say
+    system, x = jax.tree.map(
+        lambda a: jax.lax.stop_gradient(a) if eqx.is_array(a) else a, (system, x)
+    )
     n = len(x)
 
     def field(v):
@@ -347,6 +354,28 @@ def as_system(params, *, check: bool = True) -> AbstractFilippovSystem:
 @as_system.register
 def _(params: AbstractFilippovSystem, *, check: bool = True):
     return params
+
+
+def _check_compilable_fields(system):
+    """A TypeError naming the field when a system holds a value that is neither an
+    array nor hashable: the engine's kernels take the arrays as arguments and key
+    their compiled code on everything else, which must hash (JAX's own error says
+    only "Non-hashable static arguments are not supported")."""
+    for field in dataclasses.fields(system):
+        value = getattr(system, field.name, None)
+        for leaf in jax.tree_util.tree_leaves(value):
+            if eqx.is_array(leaf):
+                continue
+            try:
+                hash(leaf)
+            except TypeError:
+                raise TypeError(
+                    f"{type(system).__name__}.{field.name} holds a "
+                    f"{type(leaf).__name__}, which is neither an array nor hashable: "
+                    "the engine compiles a system's arrays as arguments and its other "
+                    "values into the kernels, so they must hash. Store it as an "
+                    "array or a tuple."
+                ) from None
 
 
 def check_params_first(name: str, params, state, state_name: str):
