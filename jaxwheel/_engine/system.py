@@ -94,6 +94,9 @@ class AbstractFilippovSystem(eqx.Module):
     $\dot x_2$ and for whatever the sticking freezes), `switching_force(x)` ($R$ on
     $\Sigma$) and `stick_bound` ($F_s$, the largest $|R|$ the friction holds).
     `after_event` may be overridden to share work between $R$ and the new field.
+    Its fields are arrays (the compiled kernels' arguments: differentiable and
+    batchable) or hashable values (compiled into the kernels: a name, a flag);
+    anything else is refused, naming the field, when the system is made.
 
     **Example** (a 1-DOF Coulomb oscillator
     $m\ddot q + kq = -F\operatorname{sign}\dot q$, padded with two idle components):
