@@ -120,7 +120,7 @@ class _Continuer:
         return _evaluate(u[:m], self.params_at(u[m]), self.dparams, self.k, self.sh)
 
     def jacobian(self, ev):
-        return np.concatenate([ev.jacobian - np.eye(self.m), ev.d_mu[:, None]], axis=1)
+        return ev.bordered_jacobian()
 
     def correct(self, u_pred, normal):
         """Newton on F = 0, normal . (u - u_pred) = 0 (the damped Newton of

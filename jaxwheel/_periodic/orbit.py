@@ -144,6 +144,13 @@ class _MapEval:
         inside = run.event_times <= self.period * (1 + 1e-12)
         self.events = np.nonzero(inside)[0]
 
+    def bordered_jacobian(self, mu_column: bool = True) -> np.ndarray:
+        r"""$[D_zP^k - I,\ \partial_\mu P^k]$, the Jacobian of $F(z, \mu)$ (a zero
+        last column where $\mu$ is no parameter)."""
+        m = len(self.z)
+        d_mu = self.d_mu if mu_column else np.zeros(m)
+        return np.concatenate([self.jacobian - np.eye(m), d_mu[:, None]], axis=1)
+
 
 @pretty_repr
 class PeriodicOrbit(eqx.Module):
@@ -449,9 +456,8 @@ def _section_maps_tangent(ev: _MapEval, params, dparams):
 
 
 def _linearization(ev: _MapEval, mu_column: bool) -> Linearization:
-    r"""The Newton iteration's view of a kernel run: $F$ and
-    $[D_zP^k - I,\ \partial_\mu P^k]$ (a zero last column where $\mu$ is no
-    parameter)."""
+    """The Newton iteration's view of a kernel run: $F$ and its bordered Jacobian
+    (`_MapEval.bordered_jacobian`)."""
     m = len(ev.z)
     if not ev.ok:
         return Linearization(
@@ -459,11 +465,9 @@ def _linearization(ev: _MapEval, mu_column: bool) -> Linearization:
             jacobian=np.zeros((m, m + 1)),
             ok=np.asarray(False),
         )
-    d_mu = ev.d_mu if mu_column else np.zeros(m)
-    jac = np.concatenate([ev.jacobian - np.eye(m), d_mu[:, None]], axis=1)
     return Linearization(
         residual=np.asarray(ev.residual, dtype=float),
-        jacobian=jac,
+        jacobian=ev.bordered_jacobian(mu_column),
         ok=np.asarray(True),
     )
 
