@@ -210,15 +210,21 @@ def poincare(
     return _section_result(lanes, batch, int(n_points), throw)
 
 
+def _section_codes(lanes, batch: tuple, needed: int):
+    """The reshape of the lanes to the batch, and the results: a lane that ended
+    without `needed` section points reached `t_max`."""
+    shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
+    code = jnp.where(
+        (lanes.result == 0) & (lanes.section_count < needed), _MAX_TIME, lanes.result
+    )
+    return shape, as_results(shape(code))
+
+
 @eqx.filter_jit
 def _section_result(lanes, batch: tuple, n_points: int, throw: bool) -> Section:
     # one small kernel for the lanes' reshapes, result codes and the error check
     # (eagerly, each of their dozen operations compiled a kernel of its own)
-    shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
-    code = jnp.where(
-        (lanes.result == 0) & (lanes.section_count < n_points), _MAX_TIME, lanes.result
-    )
-    result = as_results(shape(code))
+    shape, result = _section_codes(lanes, batch, n_points)
     out = Section(
         points=shape(lanes.section_points),
         times=shape(lanes.section_times),
@@ -307,11 +313,7 @@ def return_map(
 def _return_result(lanes, batch: tuple, k: int, throw: bool, own: bool):
     # as `_section_result`: one kernel for the k-th point, the paper's coordinates
     # of it (the section state itself when `own`) and the error check
-    shape = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
-    code = jnp.where(
-        (lanes.result == 0) & (lanes.section_count < k), _MAX_TIME, lanes.result
-    )
-    result = as_results(shape(code))
+    shape, result = _section_codes(lanes, batch, k)
     x_last = shape(lanes.section_points[:, k - 1])
     t_last = shape(lanes.section_times[:, k - 1])
     point = x_last if own else section_coordinates(x_last)
