@@ -69,21 +69,28 @@ def _locate(fun, ta, tb, ga, gb, iterations):
     r"""Root of `fun` in the bracket [ta, tb] with fun(ta) > 0 >= fun(tb).
 
     Safeguarded Newton from the secant point (bisection whenever Newton would leave
-    the bracket), unrolled; then one Newton step from the converged point held
-    constant, so that derivatives are the implicit-function ones.
+    the bracket), `iterations` times in a loop; then one Newton step from the
+    converged point held constant, so that derivatives are the implicit-function
+    ones.
     """
     ta, tb, ga, gb = map(lax.stop_gradient, (ta, tb, ga, gb))
     denom = jnp.where(ga - gb > 0, ga - gb, 1.0)
     t = jnp.clip(ta + ga * (tb - ta) / denom, ta, tb)
-    a, b = ta, tb
-    for _ in range(iterations):
+
+    def iteration(_, carry):
+        t, a, b = carry
         g, dg = jax.jvp(fun, (t,), (jnp.ones_like(t),))
         g, dg = lax.stop_gradient(g), lax.stop_gradient(dg)
         a = jnp.where(g > 0, t, a)
         b = jnp.where(g > 0, b, t)
         newton = t - g / jnp.where(dg == 0, 1.0, dg)
         ok = (dg != 0) & (newton > a) & (newton < b)
-        t = jnp.where(ok, newton, 0.5 * (a + b))
+        return jnp.where(ok, newton, 0.5 * (a + b)), a, b
+
+    # a loop, not unrolled: one copy of the event function and its derivative in
+    # the program instead of `iterations` (each copy cost about 8 % of a first
+    # `hunting_cycle`'s compile and trace)
+    t, _, _ = lax.fori_loop(0, iterations, iteration, (t, ta, tb))
     t0 = lax.stop_gradient(t)
     g, dg = jax.jvp(fun, (t0,), (jnp.ones_like(t0),))
     # the correction is ~1e-16 in value; it exists for its derivative
