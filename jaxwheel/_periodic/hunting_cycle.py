@@ -8,9 +8,10 @@ $$\frac{\partial z^*}{\partial p} = -(D_zP^k - I)^{-1}\,\partial_p P^k,$$
 
 and a quantity $q(z, p)$ measured along one period (the period $T$, the amplitude,
 the stick time) has $\mathrm{d}q/\mathrm{d}p = q_z\,\partial z^*/\partial p + q_p$.
-Both are evaluated at the converged point from one forward pass carrying three state
-and fourteen parameter tangents, then contracted with the parameter tangent, which is
-linear: so `jax.jvp`, `jax.jacfwd` and `jax.grad` all work, under `jit` and `vmap`.
+When the cycle is differentiated, every Newton evaluation carries three state and
+fourteen parameter tangents, so the last one, at the converged point, gives both.
+They are contracted with the parameter tangent, which is linear: so `jax.jvp`,
+`jax.jacfwd` and `jax.grad` all work, under `jit` and `vmap`.
 
 The derivative exists while $D_zP^k - I$ is invertible (no fold of cycles: its
 smallest singular value `condition` is reported) and the event sequence is
@@ -30,13 +31,13 @@ from .._engine.poincare import _run_section
 from .._engine.sections import SystemSection
 from .._engine.simulate import as_results
 from .._engine.solution import RESULTS
-from .._misc.autodiff import leaf_basis, tangent_vector, value_and_columns
+from .._misc.autodiff import leaf_basis, tangent_vector
 from .._misc.compile import analysis_jit
 from .._misc.custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc.repr import pretty_repr
 from .._misc.traced import as_float_leaves, traced_float, traced_numbers
 from .._wheelset.params import check_params, WheelsetParams
-from .shooting import _Z, measure, newton, Shooting
+from .shooting import _Z, newton, Shooting
 
 
 _DEFAULT_STATE = (0.01, 0.0, 0.0, 0.0)
@@ -101,10 +102,10 @@ class HuntingCycle(eqx.Module):
         return self.result == RESULTS.successful
 
 
-def _solve(params, guess, k, sh):
+def _solve(params, guess, k, sh, dparams=None):
     u0 = jnp.concatenate([guess, jnp.zeros((1,), guess.dtype)])
     e_mu = jnp.zeros((4,), guess.dtype).at[3].set(1.0)
-    sol = newton(u0, e_mu, 0.0, params, None, k, sh)
+    sol = newton(u0, e_mu, 0.0, params, None, k, sh, dparams=dparams)
     ev = sol.eval
     info = (
         jnp.max(jnp.abs(ev.residual)),
@@ -114,7 +115,7 @@ def _solve(params, guess, k, sh):
         ev.num_stick.astype(guess.dtype),
         ev.closeness,
     )
-    return (sol.u[:3], ev.period, ev.amplitude, ev.stick_time), info
+    return (sol.u[:3], ev.period, ev.amplitude, ev.stick_time), info, ev.columns
 
 
 def _cycle(params, guess, k, sh):
@@ -127,28 +128,19 @@ def _cycle(params, guess, k, sh):
 
     @jax.custom_jvp
     def cycle(p, guess, options):
-        return _solve(p, guess, k, eqx.combine(options, static))
+        return _solve(p, guess, k, eqx.combine(options, static))[:2]
 
     @cycle.defjvp
     def _jvp(primals, tangents):
         (p, guess, options), (dp, _, _) = primals, tangents
         sh = eqx.combine(options, static)
-        values, info = _solve(p, guess, k, sh)
+        # every Newton evaluation carries the three state directions of z and one
+        # per parameter leaf, so the last one (at the solution) gives the columns:
+        # one integration with tangents in the differentiated program, not a
+        # Newton's and then a period's (`jax.grad` of the amplitude compiles 33004
+        # optimised HLO instructions against 49071)
+        values, info, cols = _solve(p, guess, k, sh, dparams=leaf_basis(p))
         z = values[0]
-        # three state directions of z, then one per parameter leaf
-        n = len(jtu.tree_leaves(p))
-        directions = (
-            jnp.concatenate([jnp.eye(3, dtype=z.dtype), jnp.zeros((n, 3), z.dtype)]),
-            jtu.tree_map(
-                lambda b: jnp.concatenate([jnp.zeros((3,), b.dtype), b]),
-                leaf_basis(p),
-            ),
-        )
-
-        def g(zp):
-            return measure(zp[0], zp[1], k, sh)[0]
-
-        _, cols = value_and_columns(g, (z, p), directions)
         cols_z = [c[..., :3] for c in cols]
         cols_p = [c[..., 3:] for c in cols]
         v = tangent_vector(dp).astype(z.dtype)

@@ -552,10 +552,24 @@ class CycleEval(eqx.Module):
     margin: Float[Array, ""]
     closeness: Float[Array, ""]
     ok: Bool[Array, ""]
+    # with `evaluate(..., dparams=...)`: the JVPs of (F, T, amplitude, stick time)
+    # along the state directions of z, then along `dparams`, on a trailing axis
+    columns: tuple | None = None
 
 
-def evaluate(u, params, where, k: int, sh: Shooting, live=True) -> CycleEval:
-    """$F$, its Jacobian in $(z, \\mu)$ and the period's measures at `u`."""
+def evaluate(
+    u, params, where, k: int, sh: Shooting, live=True, dparams=None
+) -> CycleEval:
+    """$F$, its Jacobian in $(z, \\mu)$ and the period's measures at `u`.
+
+    With `dparams` (parameter tangents on a leading axis, `where` None), the
+    forward pass carries the state directions of $z$ and then `dparams` instead of
+    $(z, \\mu)$'s (the $\\mu$ column, zero where `where` is None, is not computed),
+    and `columns` holds the JVPs of all four measures along them: a Newton on such
+    evaluations ends with the implicit derivative's columns (`hunting_cycle`), and
+    the differentiated program holds one integration with tangents, not two."""
+    if dparams is not None:
+        return _evaluate_with_parameters(u, params, k, sh, live, dparams)
     basis = jnp.eye(u.shape[-1], dtype=u.dtype)
 
     def f(v):
@@ -566,9 +580,12 @@ def evaluate(u, params, where, k: int, sh: Shooting, live=True) -> CycleEval:
         return jax.jvp(f, (u,), (d,), has_aux=True)
 
     values, columns, diag = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
+    return _cycle_eval(values, diag, columns[0].T)
+
+
+def _cycle_eval(values, diag, jac, columns=None) -> CycleEval:
     residual, period, amplitude, stick = values
     ok, num_stick, margin, closeness = diag
-    jac = columns[0].T
     return CycleEval(
         residual=jnp.where(ok, residual, jnp.inf),
         jacobian=jnp.where(ok, jac, 0.0),
@@ -579,6 +596,31 @@ def evaluate(u, params, where, k: int, sh: Shooting, live=True) -> CycleEval:
         margin=margin,
         closeness=closeness,
         ok=ok,
+        columns=columns,
+    )
+
+
+def _evaluate_with_parameters(u, params, k, sh, live, dparams) -> CycleEval:
+    nz = u.shape[-1] - 1
+    n = jtu.tree_leaves(dparams)[0].shape[0]
+    du = jnp.concatenate(
+        [jnp.eye(nz, nz + 1, dtype=u.dtype), jnp.zeros((n, nz + 1), u.dtype)]
+    )
+    dp = jtu.tree_map(
+        lambda b: jnp.concatenate([jnp.zeros((nz,) + b.shape[1:], b.dtype), b]),
+        dparams,
+    )
+
+    def f(v, p):
+        return measure(v[:-1], p, k, sh, live)
+
+    def jvp(d):
+        return jax.jvp(f, (u, params), d, has_aux=True)
+
+    values, columns, diag = jax.vmap(jvp, out_axes=(None, 0, None))((du, dp))
+    jac = jnp.concatenate([columns[0][:nz].T, jnp.zeros((nz, 1), u.dtype)], axis=1)
+    return _cycle_eval(
+        values, diag, jac, tuple(jnp.moveaxis(c, 0, -1) for c in columns)
     )
 
 
@@ -706,23 +748,26 @@ def newton(
     active=True,
     max_iterations=None,
     hold=(),
+    dparams=None,
 ) -> NewtonSolution:
     r"""Damped Newton on $\{F(u) = 0,\ c\cdot u = d\}$ from `u0` (module docstring).
     Traceable: `u0`, `c`, `d` and `params` may be batched or traced; a lane that is
     not `active` returns at once (result `newton_failed`). `max_iterations` (traced
     allowed) overrides `sh.max_iterations`. The section coordinates `hold` (a tuple
-    of indices) stay at their values in `u0` (`hold_rows`)."""
+    of indices) stay at their values in `u0` (`hold_rows`). `dparams`: parameter
+    tangents carried by every evaluation (`evaluate`)."""
     if max_iterations is None:
         max_iterations = sh.max_iterations
     u0 = jnp.asarray(u0, dtype=float)
     c = jnp.asarray(c, dtype=u0.dtype)
     d = jnp.asarray(d, dtype=u0.dtype)
-    empty = jax.eval_shape(lambda: evaluate(u0, params, where, k, sh))
+    empty = jax.eval_shape(lambda: evaluate(u0, params, where, k, sh, dparams=dparams))
     ev0 = jtu.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), empty)
 
     def body(carry):
         trial = _newton_trial(carry)
-        ev_t = evaluate(trial, params, where, k, sh, carry[-1] == _RUNNING)
+        live = carry[-1] == _RUNNING
+        ev_t = evaluate(trial, params, where, k, sh, live, dparams)
         return _newton_update(carry, trial, ev_t, c, d, sh, hold, max_iterations)[0]
 
     carry = _newton_start(u0, ev0, active)
