@@ -569,6 +569,9 @@ def evaluate(
     evaluations ends with the implicit derivative's columns (`hunting_cycle`), and
     the differentiated program holds one integration with tangents, not two."""
     if dparams is not None:
+        if where is not None:
+            # that path differentiates `params` as given: it never sets mu
+            raise ValueError("evaluate: dparams needs where=None.")
         return _evaluate_with_parameters(u, params, k, sh, live, dparams)
     basis = jnp.eye(u.shape[-1], dtype=u.dtype)
 
