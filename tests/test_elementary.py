@@ -1,6 +1,7 @@
 """Building blocks of the integrator loop: the vectorisable elementary functions
 against numpy's libm (to a few ulp), their derivatives against the closed forms, and
-the Horner-form dense output against diffrax's interpolants."""
+the Horner-form dense output against diffrax's interpolants, and the Runge-Kutta
+step (unrolled and rolled) against diffrax's own."""
 
 import diffrax
 import jax
@@ -14,6 +15,7 @@ from jaxwheel._engine.runge_kutta import (
     _derive_dense_weights,
     _horner,
     _KNOWN_DENSE_WEIGHTS,
+    _rk_step,
 )
 from jaxwheel._misc.elementary import exp_nonpositive, inverse_root
 
@@ -107,8 +109,8 @@ def test_dense_output_weights_reproduce_diffrax_interpolant(solver, tol):
     ours = [
         _horner(
             _dense_coefficients(
-                weights, (v[0, i],), (v[1, i],), [(k[0][i],) for k in ks], 1.0, 0
-            ),
+                weights, (v[0, i],), (v[1, i],), [(k[0][i],) for k in ks], 1.0
+            )[0],
             s[i],
         )
         for i in range(200)
@@ -124,3 +126,41 @@ def test_dense_output_weights_reproduce_diffrax_interpolant(solver, tol):
     y1 = v[0] + b_sol @ v[2:]
     at_one = weights.sum(axis=0) @ np.concatenate([v[:1], y1[None], v[2:]])
     np.testing.assert_allclose(at_one, y1, rtol=0, atol=tol * np.abs(v).max())
+
+
+def _forced_pendulum(t, x):
+    # a nonlinear, non-autonomous test field of three components
+    return (x[1], -jnp.sin(x[0]) - 0.3 * x[1] + jnp.cos(2.0 * t), x[0] * x[1] - x[2])
+
+
+@pytest.mark.parametrize(
+    "solver", [diffrax.Dopri5(), diffrax.Tsit5(), diffrax.Dopri8()]
+)
+@pytest.mark.parametrize("rolled", [False, True])
+def test_rk_step_against_diffrax(solver, rolled):
+    """One step, unrolled and rolled, against diffrax's own `step` of the same
+    tableau (an independent implementation): the new state and the error estimate
+    agree to rounding (1e-14 of the state's size: a few ulps of sums of up to 13
+    stages in another order), and the dense output at s = 0.37 agrees with
+    diffrax's interpolant to its fitted weights' rounding (1e-13)."""
+    x = (jnp.asarray(0.4), jnp.asarray(-0.2), jnp.asarray(1.1))
+    t, dt = jnp.asarray(0.3), jnp.asarray(0.05)
+    k0 = _forced_pendulum(t, x)
+    y1, err, stages, f1 = _rk_step(
+        solver.tableau, _forced_pendulum, x, k0, dt, t, rolled=rolled
+    )
+    term = diffrax.ODETerm(lambda t, y, args: jnp.stack(_forced_pendulum(t, y)))
+    y0 = jnp.stack(x)
+    state = solver.init(term, t, t + dt, y0, None)
+    ref_y1, ref_err, dense, _, _ = solver.step(term, t, t + dt, y0, None, state, False)
+    np.testing.assert_allclose(np.stack(y1), ref_y1, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.stack(err), ref_err, rtol=0, atol=1e-14)
+    if solver.tableau.fsal:
+        np.testing.assert_allclose(
+            np.stack(f1), np.stack(_forced_pendulum(t + dt, y1)), rtol=0, atol=1e-14
+        )
+    weights = _dense_weights(solver.interpolation_cls, len(solver.tableau.a_lower) + 1)
+    coeffs = _dense_coefficients(weights, x, y1, stages, dt)
+    interp = solver.interpolation_cls(t0=t, t1=t + dt, **dense)
+    ours = [_horner(cs, 0.37) for cs in coeffs]
+    np.testing.assert_allclose(ours, interp.evaluate(t + 0.37 * dt), rtol=0, atol=1e-13)

@@ -21,7 +21,8 @@ itself with a batching rule: a vmap over the tangents only (as `jax.jacfwd` make
 joins the tangent stack, $k \to Bk$, so the primal runs once; a vmap over the primal
 joins the lanes. Unbatched, $K$ is `jax.vmap` over the stack of `jax.jvp` of the loop,
 which keeps the stop condition unbatched. So `vmap`, `jacfwd`, `vmap(jacfwd)`,
-`jacfwd(vmap)` and nested vmaps all run as one native batch.
+`jacfwd(vmap)` and nested vmaps all run as one native batch. The loop run with
+tangents rolls its Runge-Kutta stages (`jaxwheel._engine.integrate`, `_run_lanes`).
 """
 
 from collections.abc import Callable
@@ -111,9 +112,9 @@ class _Entry:
         self._primals = {}
         self._tangents = {}
 
-    def call(self, dyn, per_lane: bool):
+    def call(self, dyn, per_lane: bool, with_tangents: bool = False):
         system, lanes, shared = eqx.combine(dyn, self.static)
-        return self.native(system, *lanes, *shared, per_lane)
+        return self.native(system, *lanes, *shared, per_lane, with_tangents)
 
     def _joined(self, dyn, batched, size, per_lane):
         """The vmapped axis joined into the lanes: `(dyn, n, per_lane)` after."""
@@ -192,7 +193,7 @@ class _Entry:
 
             def one(tangent):
                 def run(v):
-                    return self.call(eqx.combine(v, constant), per_lane)
+                    return self.call(eqx.combine(v, constant), per_lane, True)
 
                 return jax.jvp(run, (variable,), (tangent,))
 
@@ -262,7 +263,9 @@ class _Entry:
 
 
 def batched_call(native: Callable, system, lanes: tuple, shared: tuple, per_lane: bool):
-    """`native(system, *lanes, *shared, per_lane)` with the batching and JVP rules of
-    this module (module docstring)."""
+    """`native(system, *lanes, *shared, per_lane, with_tangents)` with the batching
+    and JVP rules of this module (module docstring). `with_tangents` (static) tells
+    `native` whether it is being run by `jax.jvp` (inside the rule for a stack of
+    tangents), so that it can compile that loop another way."""
     dyn, static = eqx.partition((system, lanes, shared), eqx.is_array)
     return _Entry(native, static).primal(per_lane)(dyn)

@@ -29,6 +29,7 @@ Finished lanes are masked, and the loop stops when every lane is done, so buffer
 written in place and never copied per iteration.
 """
 
+import dataclasses
 from typing import Any, NamedTuple
 
 import equinox as eqx
@@ -68,6 +69,8 @@ class _Options(eqx.Module):
     record_events: bool = eqx.field(static=True)
     num_sections: int = eqx.field(static=True)
     saves_per_step: int = eqx.field(static=True, default=4)
+    # the Runge-Kutta stages in a loop (`_run_lanes`, `with_tangents`)
+    rolled_stages: bool = eqx.field(static=True, default=False)
 
 
 class _Lane(eqx.Module):
@@ -166,7 +169,13 @@ def _take_step(
     dt = jnp.where(active & (dt > 0), dt, 1e-6)
 
     y1, y_error, stages, f1 = _rk_step(
-        method.tableau, f, lane.x, lane.f0, dt, lane.t if timed else None
+        method.tableau,
+        f,
+        lane.x,
+        lane.f0,
+        dt,
+        lane.t if timed else None,
+        rolled=opts.rolled_stages,
     )
     scale = [
         opts.atol + opts.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))
@@ -188,9 +197,7 @@ def _take_step(
     # coefficients are computed once, here: computed in each branch that uses them
     # (and per evaluation in the root finds) they cost 30-50 % more compile time.
     weights = _dense_weights(method.interpolation_cls, len(stages))
-    coeffs = [
-        _dense_coefficients(weights, lane.x, y1, stages, dt, c) for c in range(len(y1))
-    ]
+    coeffs = _dense_coefficients(weights, lane.x, y1, stages, dt)
     svals = alg.event_location.nodes()
     return _Step(dt, dt_to_end, y1, f1, accept, finite, proposal, coeffs, svals)
 
@@ -633,10 +640,24 @@ def _run_lanes(
     alg: EventDrivenSolver,
     opts: _Options,
     system_per_lane: bool = True,
+    with_tangents: bool = False,
 ) -> _Lane:
     """Run a batch of lanes (the leading axis of every argument but `save_ts`,
     `section`, `alg`, `opts`, and of `system` if `system_per_lane`) to completion.
-    `mode0 == CHOOSE_MODE` means "choose by the Filippov rules"."""
+    `mode0 == CHOOSE_MODE` means "choose by the Filippov rules".
+
+    `with_tangents`: the call is differentiated by `jax.jvp` (`batching`). Its loop
+    then runs the Runge-Kutta stages as a loop (`_rk_step`, `rolled`), which holds
+    the field and its tangents once instead of at each of the 6 stages: the first
+    `hunting_cycle`'s program has 18695 instead of 26271 optimised instructions, and
+    on the 2-core machine (one core) it compiled in 23.0 against 31.2 s,
+    `jax.jacfwd(return_map)` in 10.8 against 18.5 s, and the derivative programs
+    ran faster too (`critical_speed` 0.52 against 0.92 s: the unrolled step,
+    fused with its tangents, makes fusions too large for the cache). Without
+    tangents the stages stay unrolled: the sweeps run fastest so (each stage fused
+    with the next), and a first `poincare` compiled no faster rolled."""
+    if with_tangents:
+        opts = dataclasses.replace(opts, rolled_stages=True)
     num_lanes = x0.shape[0]
     pad = _lane_padding(num_lanes)
     if pad:

@@ -32,11 +32,19 @@ def _initial_dt(x0, f, order, rtol, atol):
     return lax.stop_gradient(jnp.minimum(100 * h0, h1))
 
 
-def _rk_step(tableau, f, x, k0, dt, t=None):
-    """One explicit Runge-Kutta step with a diffrax Butcher tableau, stages unrolled
-    (zero coefficients skipped). Returns y1, the error estimate, the k-space stages
-    for the tableau's dense interpolation, and f(y1) when the tableau is FSAL.
-    `f(x)` is autonomous, or `f(t, x)` when the step's start time `t` is given."""
+def _rk_step(tableau, f, x, k0, dt, t=None, rolled=False):
+    """One explicit Runge-Kutta step with a diffrax Butcher tableau. Returns y1, the
+    error estimate, the stages for the tableau's dense interpolation (`stages`
+    below: a list of per-component tuples, or an array `(stage, component)` if
+    `rolled`), and f(y1) when the tableau is FSAL. `f(x)` is autonomous, or
+    `f(t, x)` when the step's start time `t` is given.
+
+    Unrolled, each stage is written out per component (zero coefficients
+    skipped), so XLA fuses the whole step; `rolled`, the stages are a
+    `lax.fori_loop` over the tableau's rows, so the program holds the field once
+    instead of once per stage (`_rolled_stages`)."""
+    if rolled:
+        return _rk_step_rolled(tableau, f, x, k0, dt, t)
     if t is not None:
         field = f
         stage_times = [t + float(c) * dt for c in tableau.c] + [t + dt]
@@ -59,6 +67,40 @@ def _rk_step(tableau, f, x, k0, dt, t=None):
     y_error = combine(tableau.b_error)
     f1 = ks[-1] if tableau.fsal else (f(y1) if t is None else field(t + dt, y1))
     return y1, y_error, ks, f1
+
+
+def _rk_step_rolled(tableau, f, x, k0, dt, t):
+    r"""`_rk_step` with its stages in a loop: stage $i$ is
+    $k_i = f(x + h\,\sum_j a_{ij} k_j)$ with $a$ the tableau's strictly lower
+    matrix and the stages stacked in one array (rows not yet computed are 0)."""
+    num_stages = len(tableau.a_lower) + 1
+    n = len(x)
+    dtype = dt.dtype
+    a = np.zeros((num_stages, num_stages))
+    for i, row in enumerate(tableau.a_lower):
+        a[i + 1, : len(row)] = np.asarray(row, dtype=float)
+    a = jnp.asarray(a, dtype)
+    c = jnp.asarray(np.concatenate([[0.0], np.asarray(tableau.c, dtype=float)]), dtype)
+    x0 = jnp.stack(x)
+
+    def stage(i, ks):
+        xi = x0 + dt * (a[i] @ ks)
+        xi = tuple(xi[j] for j in range(n))
+        k = f(xi) if t is None else f(t + c[i] * dt, xi)
+        return ks.at[i].set(jnp.stack(k))
+
+    ks = jnp.zeros((num_stages, n), x0.dtype).at[0].set(jnp.stack(k0))
+    ks = lax.fori_loop(1, num_stages, stage, ks)
+    b_sol = jnp.asarray(np.asarray(tableau.b_sol, dtype=float), dtype)
+    b_error = jnp.asarray(np.asarray(tableau.b_error, dtype=float), dtype)
+    y1 = x0 + dt * (b_sol @ ks)
+    y_error = dt * (b_error @ ks)
+    y1 = tuple(y1[j] for j in range(n))
+    if tableau.fsal:
+        f1 = tuple(ks[-1, j] for j in range(n))
+    else:
+        f1 = f(y1) if t is None else f(t + dt, y1)
+    return y1, tuple(y_error[j] for j in range(n)), ks, f1
 
 
 # diffrax.Dopri5's (the default method's) weights as `_derive_dense_weights` gives
@@ -150,7 +192,24 @@ def _solve_rational(nodes, values):
     return np.array([[float(a / rows[i][i]) for a in rows[i][n:]] for i in range(n)])
 
 
-def _dense_coefficients(weights, y0, y1, ks, dt, c):
+def _dense_coefficients(weights, y0, y1, stages, dt):
+    """Coefficients (lowest power first) of each component of the dense output, from
+    the stages as `_rk_step` returns them (a list, or an array if rolled)."""
+    if not isinstance(stages, list):
+        w = np.asarray(weights, dtype=float)
+        dtype = stages.dtype
+        coeffs = (
+            jnp.asarray(w[:, :1], dtype) * jnp.stack(y0)
+            + jnp.asarray(w[:, 1:2], dtype) * jnp.stack(y1)
+            + dt * (jnp.asarray(w[:, 2:], dtype) @ stages)
+        )
+        return [[coeffs[d, c] for d in range(len(w))] for c in range(len(y0))]
+    return [
+        _component_coefficients(weights, y0, y1, stages, dt, c) for c in range(len(y0))
+    ]
+
+
+def _component_coefficients(weights, y0, y1, ks, dt, c):
     """Coefficients (lowest power first) of component `c` of the dense output."""
     coeffs = []
     for row in weights:
