@@ -66,3 +66,29 @@ def test_quick_numba_points_match_poincare(tmp_path):
         # the same step-size sequence up to the split: step counts within 1 %
         assert abs(lane["steps_numba"] / lane["steps_jax"] - 1) < 0.01, lane
     assert sum(lane["chaotic"] for lane in lanes) <= 2
+
+
+def test_program_sizes_counts_the_largest_kernel(tmp_path):
+    """benchmarks/program_sizes.py's counting: instructions are the lines with
+    ` = ` of each optimised dump (the HLO text form, one instruction per line), and
+    the largest kernel is reported by name; `--help` lists the jobs."""
+    spec = importlib.util.spec_from_file_location(
+        "program_sizes", SCRIPT.parent / "program_sizes.py"
+    )
+    sizes = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sizes)
+    small = "ENTRY main {\n  a = f64[] parameter(0)\n  ROOT b = f64[] add(a, a)\n}\n"
+    large = small.replace("ROOT b", "c = f64[] add(a, a)\n  ROOT b")
+    (tmp_path / "module_0001.jit_small.cpu_after_optimizations.txt").write_text(small)
+    (tmp_path / "module_0002.jit__big.cpu_after_optimizations.txt").write_text(large)
+    (tmp_path / "module_0002.jit__big.cpu_before_optimizations.txt").write_text(
+        large * 10
+    )
+    assert sizes._largest_kernel(str(tmp_path)) == (3, "jit__big")
+    help_text = subprocess.run(
+        [sys.executable, str(SCRIPT.parent / "program_sizes.py"), "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert all(job in help_text for job in sizes.JOBS)

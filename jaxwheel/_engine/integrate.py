@@ -648,14 +648,15 @@ def _run_lanes(
 
     `with_tangents`: the call is differentiated by `jax.jvp` (`batching`). Its loop
     then runs the Runge-Kutta stages as a loop (`_rk_step`, `rolled`), which holds
-    the field and its tangents once instead of at each of the 6 stages: the first
-    `hunting_cycle`'s program has 18695 instead of 26271 optimised instructions, and
-    on the 2-core machine (one core) it compiled in 23.0 against 31.2 s,
-    `jax.jacfwd(return_map)` in 10.8 against 18.5 s, and the derivative programs
-    ran faster too (`critical_speed` 0.52 against 0.92 s: the unrolled step,
-    fused with its tangents, makes fusions too large for the cache). Without
-    tangents the stages stay unrolled: the sweeps run fastest so (each stage fused
-    with the next), and a first `poincare` compiled no faster rolled."""
+    the field and its tangents once instead of at each of the 6 stages: in
+    optimised HLO instructions, a first `hunting_cycle` 18695 against 26271,
+    `periodic_orbit` 11096 against 23800, `jax.jacfwd(return_map)` 9852 against
+    17408 (benchmarks/program_sizes.py; the seconds of first calls fell in most
+    paired runs, but by no more than the 2-core VM's noise, and later calls
+    cost the same). Without tangents the stages stay unrolled: the
+    sweeps run fastest so (each stage fused with the next), and a first `poincare`
+    compiled no faster rolled.
+    """
     if with_tangents:
         opts = dataclasses.replace(opts, rolled_stages=True)
     num_lanes = x0.shape[0]
