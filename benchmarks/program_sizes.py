@@ -12,12 +12,14 @@ when two versions of the code are measured on different days.
     python benchmarks/program_sizes.py                  # every job
     python benchmarks/program_sizes.py hunting_cycle    # jobs whose name contains it
     python benchmarks/program_sizes.py --json           # one JSON object per job
+    python benchmarks/program_sizes.py hunting --keep-dump DIR   # keep the dump
 
 Each row: the first call [s], the least of three later calls [s] (both from a
 process that does not dump: dumping takes seconds), and the largest kernel's
 instructions and name (from a second process that dumps). Pin the process to one
 core (`taskset -c 1`) for comparable seconds; compare versions by running this
-script from each checkout in turn (`PYTHONPATH=...`), interleaved.
+script with `PYTHONPATH=CHECKOUT` for each checkout in turn, interleaved (the
+`checkout` column says which jaxwheel the job imported).
 """
 
 import argparse
@@ -108,11 +110,16 @@ def _child(name: str, env: dict, later: int) -> list[str]:
     return [*line.split()[1:], str(pathlib.Path(origin).parents[1])]
 
 
-def run_job(name: str, sizes: bool = True) -> dict:
+def run_job(name: str, sizes: bool = True, keep_dump: str | None = None) -> dict:
     """The job's seconds in one fresh process, and (`sizes`) its largest kernel in
     another that dumps its programs (the dump itself takes seconds, so the timed
-    process does not dump)."""
+    process does not dump) into a temporary directory, or into `keep_dump/name`."""
     env = dict(os.environ, JAXWHEEL_NO_CACHE="1")
+    if env.get("PYTHONPATH"):
+        # the children run elsewhere: a relative entry must keep naming this one
+        env["PYTHONPATH"] = os.pathsep.join(
+            os.path.abspath(p) for p in env["PYTHONPATH"].split(os.pathsep) if p
+        )
     first, later, value, checkout = _child(name, env, later=3)
     row = {
         "job": name,
@@ -122,11 +129,14 @@ def run_job(name: str, sizes: bool = True) -> dict:
         "value": float(value),
     }
     if sizes:
-        with tempfile.TemporaryDirectory() as dump_dir:
+        with tempfile.TemporaryDirectory() as tmp:
+            dump_dir = tmp if keep_dump is None else os.path.join(keep_dump, name)
             flags = f" --xla_dump_to={dump_dir} --xla_dump_hlo_as_text"
             env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + flags).strip()
             _child(name, env, later=0)
             row["instructions"], row["kernel"] = _largest_kernel(dump_dir)
+            if not row["instructions"]:
+                raise RuntimeError(f"job {name}: XLA dumped no optimised program.")
     return row
 
 
@@ -142,21 +152,30 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--no-sizes", action="store_true", help="seconds only (no dumping process)"
     )
+    parser.add_argument(
+        "--keep-dump",
+        metavar="DIR",
+        help="keep each job's XLA dump in DIR/JOB (for a breakdown by op_name)",
+    )
     args = parser.parse_args(argv)
     names = [n for n in JOBS if not args.patterns or any(p in n for p in args.patterns)]
     if not names:
         parser.error(f"no job matches {args.patterns}; jobs: {', '.join(JOBS)}")
     if not args.json:
-        print("| job | first call [s] | later call [s] | instructions | kernel |")
-        print("|---|---|---|---|---|")
+        print(
+            "| job | first call [s] | later call [s] | instructions | kernel "
+            "| checkout |"
+        )
+        print("|---|---|---|---|---|---|")
     for name in names:
-        row = run_job(name, sizes=not args.no_sizes)
+        row = run_job(name, sizes=not args.no_sizes, keep_dump=args.keep_dump)
         if args.json:
             print(json.dumps(row))
         else:
             print(
                 f"| {name} | {row['first_call_s']:.1f} | {row['later_call_s']:.3f} "
-                f"| {row.get('instructions', '')} | {row.get('kernel', '')} |",
+                f"| {row.get('instructions', '')} | {row.get('kernel', '')} "
+                f"| {row['checkout']} |",
                 flush=True,
             )
 

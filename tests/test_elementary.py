@@ -133,32 +133,41 @@ def _forced_pendulum(t, x):
     return (x[1], -jnp.sin(x[0]) - 0.3 * x[1] + jnp.cos(2.0 * t), x[0] * x[1] - x[2])
 
 
+def _pendulum(x):
+    return _forced_pendulum(0.0, x)
+
+
 @pytest.mark.parametrize(
     "solver", [diffrax.Dopri5(), diffrax.Tsit5(), diffrax.Dopri8()]
 )
 @pytest.mark.parametrize("rolled", [False, True])
-def test_rk_step_against_diffrax(solver, rolled):
-    """One step, unrolled and rolled, against diffrax's own `step` of the same
-    tableau (an independent implementation): the new state and the error estimate
-    agree to rounding (1e-14 of the state's size: a few ulps of sums of up to 13
-    stages in another order), and the dense output at s = 0.37 agrees with
-    diffrax's interpolant to its fitted weights' rounding (1e-13)."""
+@pytest.mark.parametrize("timed", [False, True])
+def test_rk_step_against_diffrax(solver, rolled, timed):
+    """One step, unrolled and rolled, of an autonomous field `f(x)` and of a timed
+    one `f(t, x)`, against diffrax's own `step` of the same tableau (an independent
+    implementation). The step h = 0.3 makes the error estimate large (1e-9 for
+    Dopri8, 1e-6 for Dopri5), so an estimate of zeros would fail. The new state and
+    the error estimate agree to 2e-15 (a few ulps of sums of up to 13 stages of
+    size 1 taken in another order), and the dense output at s = 0.37 agrees with
+    diffrax's interpolant to 1e-13 (its fitted weights' rounding)."""
     x = (jnp.asarray(0.4), jnp.asarray(-0.2), jnp.asarray(1.1))
-    t, dt = jnp.asarray(0.3), jnp.asarray(0.05)
-    k0 = _forced_pendulum(t, x)
+    t, dt = jnp.asarray(0.3), jnp.asarray(0.3)
+    field = (lambda t, y: _forced_pendulum(t, y)) if timed else _pendulum
+    ref_field = _forced_pendulum if timed else (lambda t, y: _pendulum(y))
+    k0 = ref_field(t, x)
     y1, err, stages, f1 = _rk_step(
-        solver.tableau, _forced_pendulum, x, k0, dt, t, rolled=rolled
+        solver.tableau, field, x, k0, dt, t if timed else None, rolled=rolled
     )
-    term = diffrax.ODETerm(lambda t, y, args: jnp.stack(_forced_pendulum(t, y)))
+    term = diffrax.ODETerm(lambda t, y, args: jnp.stack(ref_field(t, y)))
     y0 = jnp.stack(x)
     state = solver.init(term, t, t + dt, y0, None)
     ref_y1, ref_err, dense, _, _ = solver.step(term, t, t + dt, y0, None, state, False)
-    np.testing.assert_allclose(np.stack(y1), ref_y1, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(np.stack(err), ref_err, rtol=0, atol=1e-14)
-    if solver.tableau.fsal:
-        np.testing.assert_allclose(
-            np.stack(f1), np.stack(_forced_pendulum(t + dt, y1)), rtol=0, atol=1e-14
-        )
+    assert np.max(np.abs(ref_err)) > 1e-10
+    np.testing.assert_allclose(np.stack(y1), ref_y1, rtol=0, atol=2e-15)
+    np.testing.assert_allclose(np.stack(err), ref_err, rtol=0, atol=2e-15)
+    np.testing.assert_allclose(
+        np.stack(f1), np.stack(ref_field(t + dt, y1)), rtol=0, atol=2e-15
+    )
     weights = _dense_weights(solver.interpolation_cls, len(solver.tableau.a_lower) + 1)
     coeffs = _dense_coefficients(weights, x, y1, stages, dt)
     interp = solver.interpolation_cls(t0=t, t1=t + dt, **dense)

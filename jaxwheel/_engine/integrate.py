@@ -648,12 +648,12 @@ def _run_lanes(
 
     `with_tangents`: the call is differentiated by `jax.jvp` (`batching`). Its loop
     then runs the Runge-Kutta stages as a loop (`_rk_step`, `rolled`), which holds
-    the field and its tangents once instead of at each of the 6 stages: in
+    the field and its tangents once instead of at each stage (6 for Dopri5): in
     optimised HLO instructions, a first `hunting_cycle` 18695 against 26271,
     `periodic_orbit` 11096 against 23800, `jax.jacfwd(return_map)` 9852 against
     17408 (benchmarks/program_sizes.py; the seconds of first calls fell in most
-    paired runs, but by no more than the 2-core VM's noise, and later calls
-    cost the same). Without tangents the stages stay unrolled: the
+    paired runs, and later calls moved both ways, neither by more than the
+    2-core VM's noise). Without tangents the stages stay unrolled: the
     sweeps run fastest so (each stage fused with the next), and a first `poincare`
     compiled no faster rolled.
     """

@@ -42,7 +42,7 @@ def _rk_step(tableau, f, x, k0, dt, t=None, rolled=False):
     Unrolled, each stage is written out per component (zero coefficients
     skipped), so XLA fuses the whole step; `rolled`, the stages are a
     `lax.fori_loop` over the tableau's rows, so the program holds the field once
-    instead of once per stage (`_rolled_stages`)."""
+    instead of once per stage (`_rk_step_rolled`)."""
     if rolled:
         return _rk_step_rolled(tableau, f, x, k0, dt, t)
     if t is not None:
@@ -142,8 +142,9 @@ def _derive_dense_weights(interpolation_cls, num_stages: int) -> tuple:
     $y(s) = \sum_d s^d\, (W v)_d$. $W$ is read off the interpolant itself: sampled
     at $s = j/32$ for each unit vector $v$, the lowest degree whose interpolant
     through some of the samples (0 and 1 among them) reproduces all of them. The
-    loop then evaluates the dense output by Horner's rule with constant weights: no
-    stacked stage arrays, no matrix products, all fused with the step.
+    loop then evaluates the dense output by Horner's rule with constant weights
+    (after the unrolled step: no stacked stage arrays, no matrix products, all
+    fused with the step; after the rolled one, one product with the stages).
 
     **Returns:** $W$ as a tuple of rows (one per power of $s$) of Python floats.
     """
