@@ -30,6 +30,11 @@ CASES = {
         "jw.poincare(p, [0.01, 0, 0, 0], transient=100.0, n_points=10).points"
         ".block_until_ready()",
     ),
+    "poincare (Example)": (
+        "p = jw.WheelsetParams(speed=50.0)",
+        "jw.poincare(p, [0.01, 0, 0, 0], transient=100.0, n_points=10).points"
+        ".block_until_ready()",
+    ),
     "jacfwd of return_map (Example)": (
         "p = jw.WheelsetParams(speed=50.0);"
         "z = jnp.array([0.0223797, 0.0026445, -0.461615])",
@@ -92,21 +97,40 @@ for _ in range({repeats}):
     t = time.perf_counter()
     {call}
     times.append(time.perf_counter() - t)
-print(json.dumps({{"import": t_import, "times": times}}))
+print(json.dumps({{"import": t_import, "times": times, "checkout": jw.__file__}}))
 """
 
 
-def _child(case: str, repeats: int, cache: str) -> dict:
+def run_case(case: str, repeats: int, env: dict) -> dict:
+    """`CASES[case]`'s call `repeats` times in a fresh process with the environment
+    `env`: `{"import": s, "times": [s, ...], "checkout": jaxwheel's __init__.py}`.
+    The process starts in an empty directory, so that it imports the jaxwheel that
+    `PYTHONPATH` (made absolute here) or the environment names, not a checkout it
+    happens to start in."""
     setup, call = CASES[case]
     code = _CHILD.format(setup=setup, call=call, repeats=repeats)
-    env = dict(os.environ, JAXWHEEL_CACHE_DIR=cache)
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True
-    )
+    env = dict(env)
+    if env.get("PYTHONPATH"):
+        env["PYTHONPATH"] = os.pathsep.join(
+            os.path.abspath(p) for p in env["PYTHONPATH"].split(os.pathsep) if p
+        )
+    with tempfile.TemporaryDirectory() as cwd:
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+        )
     if out.returncode != 0:
         raise RuntimeError(f"{case} failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _child(case: str, repeats: int, cache: str) -> dict:
+    env = dict(os.environ, JAXWHEEL_CACHE_DIR=cache)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    return run_case(case, repeats, env)
 
 
 def main(patterns: list[str]) -> None:

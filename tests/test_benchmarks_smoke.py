@@ -71,7 +71,8 @@ def test_quick_numba_points_match_poincare(tmp_path):
 def test_program_sizes_counts_the_largest_kernel(tmp_path):
     """benchmarks/program_sizes.py's counting: instructions are the lines with
     ` = ` of each optimised dump (the HLO text form, one instruction per line), and
-    the largest kernel is reported by name; `--help` lists the jobs."""
+    the largest kernel is reported by name; `--help` lists the jobs (start_times.py's
+    cases)."""
     spec = importlib.util.spec_from_file_location(
         "program_sizes", SCRIPT.parent / "program_sizes.py"
     )
@@ -91,4 +92,6 @@ def test_program_sizes_counts_the_largest_kernel(tmp_path):
         text=True,
         check=True,
     ).stdout
-    assert all(job in help_text for job in sizes.JOBS)
+    # argparse wraps the text at spaces and hyphens: compare without whitespace
+    flat = "".join(help_text.split())
+    assert all("".join(case.split()) in flat for case in sizes.CASES)
