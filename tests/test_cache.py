@@ -64,12 +64,12 @@ def count(event, **kwargs):
 jax.monitoring.register_event_listener(count)
 import jaxwheel as jw
 x = jw.simulate(jw.WheelsetParams(speed=50.0), [0.01, 0, 0, 0], 0.5).x_final
-x.block_until_ready()
+x = [float(v) for v in x]  # before the counts: iterating compiles `unstack`
 print(json.dumps({
     "dir": jax.config.jax_compilation_cache_dir,
     "hits": events.get("/jax/compilation_cache/cache_hits", 0),
     "misses": events.get("/jax/compilation_cache/cache_misses", 0),
-    "x": [float(v) for v in x],
+    "x": x,
 }))
 """
 
@@ -86,6 +86,14 @@ def _run(env):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _entries(cache):
+    return sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache"))
+
+
+def _loop_entries(names):
+    return [n for n in names if n.startswith(("jit__one_lane-", "jit__run_lanes-"))]
+
+
 def test_second_process_reads_the_compiled_kernels(tmp_path):
     cache = tmp_path / "cache"
     env = {
@@ -100,18 +108,18 @@ def test_second_process_reads_the_compiled_kernels(tmp_path):
     first = _run(env)
     assert first["dir"] == str(cache)
     assert first["hits"] == 0 and first["misses"] >= 1
-    written = sorted(p.name for p in cache.iterdir() if p.name.endswith("-cache"))
+    written = _entries(cache)
     # the event-driven integrator's loop (several seconds to compile) is among them:
     # one lane's, compiled as `_one_lane` (the analyses' emitters), or a batch's
-    assert any(
-        name.startswith(("jit__one_lane-", "jit__run_lanes-")) for name in written
-    )
+    assert _loop_entries(written)
     second = _run(env)
-    assert second["hits"] >= 1
-    # no more compiles than the first process (a small kernel whose compile time
-    # crosses the cache's minimum compile time between the runs, under load, is
-    # looked up again in both: so not `first - hits`)
-    assert second["misses"] <= first["misses"]
+    # every entry the first process wrote is read back, none of the loop's kernels is
+    # compiled and written again. JAX counts a write as a "miss", and whether a small
+    # kernel is written depends on how long it took to compile (the cache's minimum
+    # compile time): under load the second process may write more of them than the
+    # first (CI: 3 against 1), so the number of misses is not compared.
+    assert second["hits"] >= len(written)
+    assert _loop_entries(_entries(cache)) == _loop_entries(written)
     assert second["x"] == first["x"]  # the same executable: bitwise the same state
     # switched off: no directory, no cache traffic
     env["JAXWHEEL_NO_CACHE"] = "1"
