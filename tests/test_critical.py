@@ -90,14 +90,20 @@ def test_bautin_fold_closed_form():
 
 
 def test_derivatives_against_central_differences(default):
-    def speed(p):
-        return jw.critical_speed(p, start=default, hopf=False).speed
-
-    grad = jax.grad(speed)(P)
-    # README: dV*/dF_s = -1.566e-4 (m/s)/N
-    assert abs(float(grad.static_friction) + 1.566e-4) < 5e-8
-    # jacfwd through the tuning objective (value where successful, else 0)
+    # jacfwd through the tuning objective (value where successful, else 0), warm
+    # started at the default fold. (jax.grad of critical_speed is the same custom_jvp
+    # rule transposed: the README's block checks its dV*/dF_s, test_readme.)
     jac = jax.jacfwd(jw.NonlinearCriticalSpeed(start=default))(P)
+    # README: dV*/dF_s = -1.566e-4 (m/s)/N
+    assert abs(float(jac.static_friction) + 1.566e-4) < 5e-8
+
+    def speed(p):
+        # a cold search (the fixture's compiled kernel: no compile of its own),
+        # which locates the fold independently of the warm start
+        cs = jw.critical_speed(p)
+        assert cs.result == SUCCESS
+        return float(cs.speed)
+
     # central differences with steps where truncation (~h^2) and the fold's
     # location error (~1e-10 m/s) are both below 1e-5 of the derivative
     for name, h in (
@@ -106,15 +112,11 @@ def test_derivatives_against_central_differences(default):
         ("spring_stiffness", 1e3),
     ):
         v = float(getattr(P, name))
-        fd = (
-            float(speed(P.replace(**{name: v + h})))
-            - float(speed(P.replace(**{name: v - h})))
-        ) / (2 * h)
-        assert float(getattr(grad, name)) == pytest.approx(fd, rel=1e-4), name
-        assert float(getattr(jac, name)) == pytest.approx(
-            float(getattr(grad, name)), rel=1e-12
+        fd = (speed(P.replace(**{name: v + h})) - speed(P.replace(**{name: v - h}))) / (
+            2 * h
         )
-    assert float(grad.speed) == 0.0
+        assert float(getattr(jac, name)) == pytest.approx(fd, rel=1e-4), name
+    assert float(jac.speed) == 0.0
 
 
 # The fold of the same branch located independently by the host pseudo-arclength
