@@ -573,7 +573,9 @@ def evaluate(
             # that path differentiates `params` as given: it never sets mu
             raise ValueError("evaluate: dparams needs where=None.")
         return _evaluate_with_parameters(u, params, k, sh, live, dparams)
-    basis = jnp.eye(u.shape[-1], dtype=u.dtype)
+    nz = u.shape[-1] - 1
+    # without `where`, F does not depend on mu: its column is zero, not computed
+    basis = jnp.eye(nz + (where is not None), nz + 1, dtype=u.dtype)
 
     def f(v):
         out, diag = measure(v[:-1], at(params, where, v[-1]), k, sh, live)
@@ -583,7 +585,10 @@ def evaluate(
         return jax.jvp(f, (u,), (d,), has_aux=True)
 
     values, columns, diag = jax.vmap(jvp, out_axes=(None, 0, None))(basis)
-    return _cycle_eval(values, diag, columns[0].T)
+    jac = columns[0].T
+    if where is None:
+        jac = jnp.concatenate([jac, jnp.zeros((nz, 1), u.dtype)], axis=1)
+    return _cycle_eval(values, diag, jac)
 
 
 def _cycle_eval(values, diag, jac, columns=None) -> CycleEval:
