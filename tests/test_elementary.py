@@ -152,7 +152,7 @@ def test_rk_step_against_diffrax(solver, rolled, timed):
     diffrax's interpolant to 1e-13 (its fitted weights' rounding)."""
     x = (jnp.asarray(0.4), jnp.asarray(-0.2), jnp.asarray(1.1))
     t, dt = jnp.asarray(0.3), jnp.asarray(0.3)
-    field = (lambda t, y: _forced_pendulum(t, y)) if timed else _pendulum
+    field = _forced_pendulum if timed else _pendulum
     ref_field = _forced_pendulum if timed else (lambda t, y: _pendulum(y))
     k0 = ref_field(t, x)
     y1, err, stages, f1 = _rk_step(
