@@ -111,3 +111,52 @@ def test_one_lane_of_the_loop_takes_the_analysis_options(monkeypatch):
     jacs = jax.vmap(jax.jacfwd(ret), in_axes=(None, 0))(z, jnp.array([50.0, 52.0]))
     assert seen == []
     np.testing.assert_allclose(jacs[0], jac, rtol=0, atol=1e-8)
+
+
+def test_eager_grad_takes_the_analysis_options(monkeypatch):
+    # an eager jax.grad/jax.vjp/jax.linearize of an analysis compiles one top-level
+    # kernel with the options (the primal and its linear map's columns), as JAX
+    # refuses options on a jit it stages into its own linearization; under an outer
+    # jax.jit the outer compile's options apply. The derivative of the Hopf speed
+    # (a Newton root with an implicit-function rule) is the same as JAX's own
+    # linearization's to a few ulps of its rounding (rtol 1e-10), and a central
+    # difference of the located speed agrees to its truncation (step 1e-4
+    # relative: ~1e-8; rtol 1e-5)
+    import jax
+    import jax.numpy as jnp
+
+    seen = []
+    real = jw_compile._linearized_call
+
+    def spy(fun, *args):
+        seen.append(fun.__name__)
+        return real(fun, *args)
+
+    monkeypatch.setattr(jw_compile, "_linearized_call", spy)
+    p = jw.WheelsetParams()
+
+    def speed(fs):
+        q = p.replace(static_friction=fs)
+        return jw.boundary_hopf(q, guess=44.0).parameter
+
+    fs = jnp.asarray(float(p.static_friction))
+    eager = jax.grad(speed)(fs)
+    assert seen == ["_boundary_hopf_impl"]
+    seen.clear()
+    jax.jit(jax.grad(speed)).lower(fs)  # traced, not compiled: the staged path
+    assert seen == []
+    h = 1e-4 * float(fs)
+    fd = (speed(fs + h) - speed(fs - h)) / (2 * h)
+    np.testing.assert_allclose(eager, fd, rtol=1e-5)
+    assert seen == []
+    # forward use of an eager linearization: the same kernel, the same columns
+    # (jax.vmap of an eager jax.grad is tests/test_tuning.py's, against a loop)
+    value, lin = jax.linearize(speed, fs)
+    assert seen == ["_boundary_hopf_impl"]
+    np.testing.assert_allclose(lin(jnp.asarray(2.0)), 2.0 * eager, rtol=1e-12)
+    np.testing.assert_allclose(value, speed(fs), rtol=0)
+    # more components than columns are worth: JAX's own linearization, which
+    # compiles with XLA's defaults
+    seen.clear()
+    monkeypatch.setattr(jw_compile, "_MAX_COLUMNS", 0)
+    np.testing.assert_allclose(jax.grad(speed)(fs), eager, rtol=1e-10)

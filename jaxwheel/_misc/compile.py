@@ -40,6 +40,7 @@ import functools
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .environment import switched_on
 
@@ -73,20 +74,40 @@ def analysis_compiler_options() -> dict:
     return options
 
 
-def _top_level() -> bool:
+def _reaches_eval(trace) -> bool:
     # JAX takes compiler options only for a jit it compiles itself: called eagerly,
     # or under eager `jax.vmap`/`jax.jvp` (their rules bind the jit again one level
     # up); staged into an outer jit, a `jax.grad` or anything else, not
+    from jax._src import core
+    from jax._src.interpreters import ad, batching
+
+    while isinstance(trace, (ad.JVPTrace, batching.BatchTrace)):
+        trace = trace.parent_trace
+    return isinstance(trace, core.EvalTrace)
+
+
+def _top_level() -> bool:
     try:
         from jax._src import core
-        from jax._src.interpreters import ad, batching
 
-        trace = core.trace_ctx.trace
-        while isinstance(trace, (ad.JVPTrace, batching.BatchTrace)):
-            trace = trace.parent_trace
-        return isinstance(trace, core.EvalTrace)
+        return _reaches_eval(core.trace_ctx.trace)
     except Exception:  # another JAX's internals: no options
         return False
+
+
+def _eager_linearize():
+    # the trace of an eager `jax.grad`/`jax.vjp`/`jax.linearize` (one whose parent
+    # compiles at top level), or None
+    try:
+        from jax._src import core
+        from jax._src.interpreters import ad
+
+        trace = core.trace_ctx.trace
+        if isinstance(trace, ad.LinearizeTrace) and _reaches_eval(trace.parent_trace):
+            return trace
+    except Exception:  # another JAX's internals: JAX's own linearization
+        pass
+    return None
 
 
 def unbatched(tree) -> bool:
@@ -122,12 +143,109 @@ class _AnalysisJit:
         return self._jits[top]
 
     def __call__(self, *args, **kwargs):
+        trace = _eager_linearize()
+        if trace is not None:
+            out = _linearized_call(self._fun, trace, args, kwargs)
+            if out is not _UNHANDLED:
+                return out
         return self._get(_top_level())(*args, **kwargs)
 
     def __getattr__(self, name):  # `_cached`, `lower`: those of the eager filter_jit
         if name.startswith("__") or name in ("_fun", "_jits"):
             raise AttributeError(name)
         return getattr(self._get(True), name)
+
+
+_UNHANDLED = object()
+_MAX_COLUMNS = 64  # beyond, reverse mode through JAX's own linearization
+
+
+def _primal_and_columns(fun, mask, args, kwargs):
+    # `fun(*args, **kwargs)` and the columns of its linear map in the leaves that
+    # `mask` marks (stacked along a leading axis per inexact output leaf)
+    leaves, treedef = jax.tree.flatten((args, kwargs))
+    where = [i for i, m in enumerate(mask) if m]
+
+    def split(out):
+        return eqx.partition(out, eqx.is_inexact_array)
+
+    def f(*x):
+        new = list(leaves)
+        for i, xi in zip(where, x):
+            new[i] = xi
+        a, k = jax.tree.unflatten(treedef, new)
+        return split(fun(*a, **k))
+
+    x = [leaves[i] for i in where]
+    sizes = [int(jnp.size(xi)) for xi in x]
+    offsets = np.cumsum([0] + sizes)
+    diff, f_lin, rest = jax.linearize(f, *x, has_aux=True)
+
+    def column(e):
+        return f_lin(
+            *(
+                e[o : o + s].reshape(jnp.shape(xi)).astype(xi.dtype)
+                for o, s, xi in zip(offsets, sizes, x)
+            )
+        )
+
+    basis = jnp.eye(int(offsets[-1]), dtype=jnp.result_type(*x))
+    return diff, rest, jax.vmap(column)(basis)
+
+
+@functools.cache
+def _columns_jit():
+    return eqx.filter_jit(
+        _primal_and_columns, compiler_options=analysis_compiler_options()
+    )
+
+
+def _linearized_call(fun, trace, args, kwargs):
+    r"""`fun(*args, **kwargs)` under an eager linearization, with the analysis options.
+
+    JAX stages a jit met under `jax.grad`/`jax.vjp`/`jax.linearize` into a
+    linearization of its own and refuses compiler options there, so an eager
+    `jax.grad` of an analysis would compile its kernel with XLA's defaults (the MLIR
+    emitters and the reshape mover: 20-30 s of LLVM code generation for the
+    hunting-cycle amplitude). Instead the primal $y = f(x)$ and the columns
+    $\partial y/\partial x_j$ of its linear map in the $d$ components with nonzero
+    tangents are computed in one top-level kernel with the options (the analyses'
+    `jax.custom_jvp` rules compute those columns anyway), and JAX is handed
+    $\dot y = \sum_j (\partial y/\partial x_j)\,\dot x_j$, linear in the tangents,
+    which it transposes for `jax.grad`. Beyond `_MAX_COLUMNS` components, or when
+    there is nothing to differentiate, JAX's own path."""
+    from jax._src import core
+    from jax._src.interpreters import ad
+
+    leaves, treedef = jax.tree.flatten((args, kwargs))
+    primals, tangents, mask = [], [], []
+    for leaf in leaves:
+        if eqx.is_array(leaf):
+            p, t = trace.to_primal_tangent_pair(leaf)
+        else:
+            p, t = leaf, None
+        nonzero = t is not None and type(t) is not ad.Zero
+        primals.append(p)
+        tangents.append(t)
+        mask.append(nonzero)
+    d = sum(int(jnp.size(p)) for p, m in zip(primals, mask) if m)
+    if d == 0 or d > _MAX_COLUMNS:
+        return _UNHANDLED
+    a, k = jax.tree.unflatten(treedef, primals)
+    with core.set_current_trace(trace.parent_trace):
+        diff, rest, cols = _columns_jit()(fun, tuple(mask), a, k)
+    out_leaves, out_def = jax.tree.flatten(diff)
+    col_leaves = jax.tree.leaves(cols)
+    with core.set_current_trace(trace.tangent_trace):
+        dx = jnp.concatenate([jnp.ravel(t) for t, m in zip(tangents, mask) if m])
+        dy = [
+            jnp.tensordot(dx, c, axes=1).astype(y.dtype)
+            for y, c in zip(out_leaves, col_leaves)
+        ]
+    tracers = [
+        ad.maybe_linearize_tracer(trace, y, True, t) for y, t in zip(out_leaves, dy)
+    ]
+    return eqx.combine(jax.tree.unflatten(out_def, tracers), rest)
 
 
 def analysis_jit(fun):
