@@ -128,9 +128,9 @@ def test_eager_grad_takes_the_analysis_options(monkeypatch):
     seen = []
     real = jw_compile._linearized_call
 
-    def spy(fun, *args):
-        seen.append(fun.__name__)
-        return real(fun, *args)
+    def spy(kernel, *args):
+        seen.append(kernel._fun.__name__)
+        return real(kernel, *args)
 
     monkeypatch.setattr(jw_compile, "_linearized_call", spy)
     p = jw.WheelsetParams()
@@ -154,7 +154,13 @@ def test_eager_grad_takes_the_analysis_options(monkeypatch):
     value, lin = jax.linearize(speed, fs)
     assert seen == ["_boundary_hopf_impl"]
     np.testing.assert_allclose(lin(jnp.asarray(2.0)), 2.0 * eager, rtol=1e-12)
-    np.testing.assert_allclose(value, speed(fs), rtol=0)
+    # (the value is the columns kernel's: another program than the primal's, so
+    # equal to the root's rounding, as the emitters' test above)
+    np.testing.assert_allclose(value, speed(fs), rtol=1e-12)
+    # nothing to differentiate in the analysis: its primal kernel, the eager one
+    seen.clear()
+    np.testing.assert_array_equal(jax.grad(lambda c: c * speed(fs))(1.0), speed(fs))
+    assert seen == ["_boundary_hopf_impl"]
     # more components than columns are worth: JAX's own linearization, which
     # compiles with XLA's defaults
     seen.clear()

@@ -33,6 +33,16 @@ first `hunting_cycle` took 5.6 and 5.2 s against 9.8 and 7.2 s with the mover,
 of `return_map`, `periodic_orbit`, `critical_speed`, `boundary_hopf` and `simulate`
 were bitwise the same (the mover moves reshapes, not arithmetic).
 `JAXWHEEL_RESHAPE_MOVER=1` keeps the mover.
+
+JAX takes no compiler options for a jit it stages into its own linearization, which
+is what an eager `jax.grad`, `jax.vjp` or `jax.linearize` does with the kernel. There
+`analysis_jit` compiles one top-level kernel with the options instead: the primal and
+the columns of its linear map in the (at most 64) components with nonzero tangents,
+which the analyses' `jax.custom_jvp` rules compute anyway (`_linearized_call`). Measured
+on one core, a fresh process each, one after the other: the first `jax.grad` of the
+hunting-cycle amplitude took 22.4 and 26.8 s against 51.2 and 52.5 s through JAX's
+linearization, later calls 0.17-0.18 against 0.19-0.33 s; of the Hopf speed 10.3 and
+10.8 s against 23.7 and 21.9 s.
 """
 
 import functools
@@ -103,7 +113,13 @@ def _eager_linearize():
         from jax._src.interpreters import ad
 
         trace = core.trace_ctx.trace
-        if isinstance(trace, ad.LinearizeTrace) and _reaches_eval(trace.parent_trace):
+        if (
+            isinstance(trace, ad.LinearizeTrace)
+            and _reaches_eval(trace.parent_trace)
+            and hasattr(trace, "to_primal_tangent_pair")
+            and hasattr(trace, "tangent_trace")
+            and hasattr(ad, "maybe_linearize_tracer")
+        ):
             return trace
     except Exception:  # another JAX's internals: JAX's own linearization
         pass
@@ -145,7 +161,7 @@ class _AnalysisJit:
     def __call__(self, *args, **kwargs):
         trace = _eager_linearize()
         if trace is not None:
-            out = _linearized_call(self._fun, trace, args, kwargs)
+            out = _linearized_call(self, trace, args, kwargs)
             if out is not _UNHANDLED:
                 return out
         return self._get(_top_level())(*args, **kwargs)
@@ -200,8 +216,9 @@ def _columns_jit():
     )
 
 
-def _linearized_call(fun, trace, args, kwargs):
-    r"""`fun(*args, **kwargs)` under an eager linearization, with the analysis options.
+def _linearized_call(kernel: _AnalysisJit, trace, args, kwargs):
+    r"""`kernel(*args, **kwargs)` under an eager linearization, with the analysis
+    options.
 
     JAX stages a jit met under `jax.grad`/`jax.vjp`/`jax.linearize` into a
     linearization of its own and refuses compiler options there, so an eager
@@ -212,8 +229,8 @@ def _linearized_call(fun, trace, args, kwargs):
     tangents are computed in one top-level kernel with the options (the analyses'
     `jax.custom_jvp` rules compute those columns anyway), and JAX is handed
     $\dot y = \sum_j (\partial y/\partial x_j)\,\dot x_j$, linear in the tangents,
-    which it transposes for `jax.grad`. Beyond `_MAX_COLUMNS` components, or when
-    there is nothing to differentiate, JAX's own path."""
+    which it transposes for `jax.grad`. With nothing to differentiate, the primal
+    kernel; beyond `_MAX_COLUMNS` components, JAX's own linearization."""
     from jax._src import core
     from jax._src.interpreters import ad
 
@@ -229,11 +246,13 @@ def _linearized_call(fun, trace, args, kwargs):
         tangents.append(t)
         mask.append(nonzero)
     d = sum(int(jnp.size(p)) for p, m in zip(primals, mask) if m)
-    if d == 0 or d > _MAX_COLUMNS:
+    if d > _MAX_COLUMNS:
         return _UNHANDLED
     a, k = jax.tree.unflatten(treedef, primals)
     with core.set_current_trace(trace.parent_trace):
-        diff, rest, cols = _columns_jit()(fun, tuple(mask), a, k)
+        if d == 0:  # constants to the linearization
+            return kernel._get(True)(*a, **k)
+        diff, rest, cols = _columns_jit()(kernel._fun, tuple(mask), a, k)
     out_leaves, out_def = jax.tree.flatten(diff)
     col_leaves = jax.tree.leaves(cols)
     with core.set_current_trace(trace.tangent_trace):
@@ -251,6 +270,7 @@ def _linearized_call(fun, trace, args, kwargs):
 def analysis_jit(fun):
     """`equinox.filter_jit(fun)`, compiled with `analysis_compiler_options()` where
     JAX compiles the call itself (eagerly, or under an eager `jax.vmap` or
-    `jax.jvp`/`jax.jacfwd`); staged into an outer `jax.jit` or `jax.grad`, the
-    outer compile's options apply, as for any nested jit."""
+    `jax.jvp`/`jax.jacfwd`) and, as primal and columns, under an eager `jax.grad`,
+    `jax.vjp` or `jax.linearize` (`_linearized_call`); staged into an outer
+    `jax.jit`, the outer compile's options apply, as for any nested jit."""
     return _AnalysisJit(fun)
