@@ -259,10 +259,7 @@ def _check_search(search):
     return lo, hi
 
 
-def _boundary_hopf_impl(
-    params, guess, mask, search, num_search, solver, max_steps, throw
-):
-    params = check_params(params)
+def _boundary_hopf_impl(params, guess, mask, search, num_search, solver, max_steps):
     value, result = _locate(
         boundary_hopf_function,
         params,
@@ -272,7 +269,7 @@ def _boundary_hopf_impl(
         num_search,
         solver,
         max_steps,
-        throw,
+        throw=False,  # at the entry, as the parameters' check
     )
     # Where the location failed, report at the start value (a valid parameter set).
     p = set_by_mask(params, mask, jnp.where(jnp.isfinite(value), value, guess))
@@ -344,16 +341,25 @@ def boundary_hopf(
     if guess is None:
         guess = where(params)
     guess = jnp.asarray(guess, dtype=float)
-    return _boundary_hopf(
-        params,
+    # the checks outside the kernel: raised now for concrete values, in the caller's
+    # program under its jit, and no host callback in the kernel (JAX does not write
+    # a kernel holding one to the compilation cache)
+    hopf = _boundary_hopf(
+        check_params(params),
         guess,
         lens_mask(params, where),
         _check_search(search),
         num_search,
         solver,
         max_steps,
-        throw,
     )
+    if throw:
+        hopf = eqx.tree_at(
+            lambda h: h.parameter,
+            hopf,
+            hopf.result.error_if(hopf.parameter, hopf.result != RESULTS.successful),
+        )
+    return hopf
 
 
 @analysis_jit

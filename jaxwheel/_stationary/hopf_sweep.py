@@ -55,13 +55,12 @@ class HopfSweep(eqx.Module):
 
 @analysis_jit
 def _hopf_sweep(params, values, mask, search, num_search, solver, max_steps):
-    params = check_params(params)
     speed_mask = lens_mask(params, _speed)
 
     def one(value):
         p = set_by_mask(params, mask, value)
         hopf = _boundary_hopf_impl(
-            p, p.speed, speed_mask, search, num_search, solver, max_steps, False
+            p, p.speed, speed_mask, search, num_search, solver, max_steps
         )
         lc = first_lyapunov_coefficient(side_field, hopf.x_plus, (hopf.params, 1.0))
         found = hopf.result == RESULTS.successful
@@ -132,8 +131,16 @@ def hopf_sweep(
     if values.ndim != 1:
         raise ValueError("values must be a 1-D array.")
     mask = lens_mask(params, where)
+    # checked at the entry, as boundary_hopf's parameters: no host callback in the
+    # kernel (JAX does not cache a kernel holding one)
     return _hopf_sweep(
-        params, values, mask, _check_search(search), num_search, solver, max_steps
+        check_params(params),
+        values,
+        mask,
+        _check_search(search),
+        num_search,
+        solver,
+        max_steps,
     )
 
 
