@@ -278,6 +278,23 @@ def test_bad_values_raise(name, value):
         jax.block_until_ready(run(bad))
 
 
+def test_params_of_an_eager_grad_are_checked_at_once():
+    # a tracer of an eager jax.grad or jax.jvp of a concrete value has that value:
+    # an invalid one raises a plain ValueError at once, naming the field (the
+    # constructor's and check_params's), a valid one passes through unchanged
+    with pytest.raises(ValueError, match="speed"):
+        jax.grad(lambda v: P.replace(speed=v).speed)(-1.0)
+
+    def checked_conicity(c):
+        return jw.check_params(eqx.tree_at(lambda p: p.conicity, P, c)).conicity
+
+    one = (jnp.asarray(1.0),)
+    with pytest.raises(ValueError, match="conicity"):
+        jax.jvp(checked_conicity, (jnp.asarray(-0.1),), one)
+    assert jax.jvp(checked_conicity, (jnp.asarray(0.2),), one) == (0.2, 1.0)
+    assert float(jax.grad(checked_conicity)(0.2)) == 1.0
+
+
 def test_stacked_params_batch_error_names_field():
     with pytest.raises(ValueError, match="speed"):
         jw.WheelsetParams(speed=jnp.array([40.0, -1.0]))

@@ -182,15 +182,12 @@ def _primal_and_columns(fun, mask, args, kwargs):
     leaves, treedef = jax.tree.flatten((args, kwargs))
     where = [i for i, m in enumerate(mask) if m]
 
-    def split(out):
-        return eqx.partition(out, eqx.is_inexact_array)
-
     def f(*x):
         new = list(leaves)
         for i, xi in zip(where, x):
             new[i] = xi
         a, k = jax.tree.unflatten(treedef, new)
-        return split(fun(*a, **k))
+        return eqx.partition(fun(*a, **k), eqx.is_inexact_array)  # (diff, rest)
 
     x = [leaves[i] for i in where]
     sizes = [int(jnp.size(xi)) for xi in x]

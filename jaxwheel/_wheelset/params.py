@@ -32,7 +32,16 @@ _RULES: dict[str, str] = {
 
 
 def _concrete(x):
-    """The value of ``x`` as numpy, or ``None`` if ``x`` is traced."""
+    """The value of ``x`` as numpy, or ``None`` if ``x`` is traced (a tracer of an
+    eager ``jax.grad`` or ``jax.jvp`` of a concrete value has that value)."""
+    try:
+        from jax._src import core
+
+        x = core.to_concrete_value(x)
+    except Exception:  # another JAX's internals: tracers count as traced
+        pass
+    if x is None:
+        return None
     try:
         return np.asarray(x)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
@@ -229,12 +238,12 @@ def check_params(params: WheelsetParams) -> WheelsetParams:
     ```
     """
     names = tuple(_RULES)
-    leaves = [getattr(params, name) for name in names]
-    if not any(isinstance(v, jax.core.Tracer) for v in leaves):
-        # concrete: a plain error now, and no host callback in the caller's kernel
-        # (JAX does not write a kernel holding one to the compilation cache)
-        for name, v in zip(names, leaves):
-            v = np.asarray(v)
+    values = [_concrete(getattr(params, name)) for name in names]
+    if all(v is not None for v in values):
+        # concrete (or the eager jax.grad of concrete values): a plain error now,
+        # and no host callback in the caller's kernel (JAX does not write a kernel
+        # holding one to the compilation cache)
+        for name, v in zip(names, values):
             bad = ~np.isfinite(v) | (
                 (v <= 0) if _RULES[name] == "positive" else (v < 0)
             )
