@@ -216,8 +216,9 @@ def broadcast_params(params: WheelsetParams) -> WheelsetParams:
 def check_params(params: WheelsetParams) -> WheelsetParams:
     """Runtime check of possibly traced parameters.
 
-    Concrete values were already checked on construction; this adds an
-    `eqx.branched_error_if` that fires inside `jit` when a traced value is invalid (for
+    Concrete values (also those carried by an eager `jax.grad` or `jax.jvp`) are
+    checked at once, raising a `ValueError`; for traced values this adds an
+    `eqx.branched_error_if` that fires inside `jit` when a value is invalid (for
     example a speed computed inside a sweep), naming the first offending field. It is
     called once at the entry of each solver, never in inner loops.
 
