@@ -200,7 +200,7 @@ def _grid(search: tuple[float, float], num: int, dtype) -> Float[Array, " num"]:
     return jnp.linspace(lo, hi, num, dtype=dtype)
 
 
-def _locate(test, params, mask, guess, search, num_search, solver, max_steps, throw):
+def _locate(test, params, mask, guess, search, num_search, solver, max_steps):
     # Zero of test(params) in the parameter marked by `mask` (a lens as data): Newton
     # from `guess`, or from the linear interpolation at the first sign change over a
     # grid of `search`.
@@ -244,10 +244,17 @@ def _locate(test, params, mask, guess, search, num_search, solver, max_steps, th
         RESULTS.where(converged, RESULTS.successful, RESULTS.root_find_failed),
         RESULTS.no_sign_change,
     )
-    value = jnp.where(result == RESULTS.successful, sol.value, jnp.nan)
-    if throw:
-        value = result.error_if(value, result != RESULTS.successful)
-    return value, result
+    return jnp.where(result == RESULTS.successful, sol.value, jnp.nan), result
+
+
+def _raise_if_failed(point):
+    # `throw` of the Hopf entries, applied outside their kernels: its host callback
+    # was the last in boundary_hopf's, and JAX does not cache a kernel holding one
+    # (smooth_hopf's still holds others)
+    parameter = point.result.error_if(
+        point.parameter, point.result != RESULTS.successful
+    )
+    return eqx.tree_at(lambda h: h.parameter, point, parameter)
 
 
 def _check_search(search):
@@ -269,7 +276,6 @@ def _boundary_hopf_impl(params, guess, mask, search, num_search, solver, max_ste
         num_search,
         solver,
         max_steps,
-        throw=False,  # at the entry, as the parameters' check
     )
     # Where the location failed, report at the start value (a valid parameter set).
     p = set_by_mask(params, mask, jnp.where(jnp.isfinite(value), value, guess))
@@ -353,13 +359,7 @@ def boundary_hopf(
         solver,
         max_steps,
     )
-    if throw:
-        hopf = eqx.tree_at(
-            lambda h: h.parameter,
-            hopf,
-            hopf.result.error_if(hopf.parameter, hopf.result != RESULTS.successful),
-        )
-    return hopf
+    return _raise_if_failed(hopf) if throw else hopf
 
 
 @analysis_jit

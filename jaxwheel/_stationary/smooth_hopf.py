@@ -25,6 +25,7 @@ from .hopf import (
     _DEFAULT_SOLVER,
     _locate,
     _NUM_SEARCH,
+    _raise_if_failed,
     critical_eigenvalue,
     side_field,
 )
@@ -69,15 +70,13 @@ def _equilibrium(f, x0, params, solver, max_steps):
 
 
 @analysis_jit
-def _smooth_hopf(
-    f, x0, params, guess, mask, search, num_search, solver, max_steps, throw
-):
+def _smooth_hopf(f, x0, params, guess, mask, search, num_search, solver, max_steps):
     def test(p):
         x = _equilibrium(f, x0, p, solver, max_steps)
         return _critical_ratio(jax.jacfwd(f)(x, p))
 
     value, result = _locate(
-        test, params, mask, guess, search, num_search, solver, max_steps, throw
+        test, params, mask, guess, search, num_search, solver, max_steps
     )
     p = set_by_mask(params, mask, jnp.where(jnp.isfinite(value), value, guess))
     x = _equilibrium(f, x0, p, solver, max_steps)
@@ -148,7 +147,7 @@ def smooth_hopf(
     if guess is None:
         guess = where(params)
     guess = jnp.asarray(guess, dtype=float)
-    return _smooth_hopf(
+    hopf = _smooth_hopf(
         f,
         x0,
         params,
@@ -158,8 +157,8 @@ def smooth_hopf(
         num_search,
         solver,
         max_steps,
-        throw,
     )
+    return _raise_if_failed(hopf) if throw else hopf
 
 
 def friction_free_params(params: WheelsetParams) -> WheelsetParams:
