@@ -98,6 +98,31 @@ def test_state_jacobian_under_vmap_over_speed():
         np.testing.assert_allclose(batched[i], reference, rtol=1e-10, atol=1e-13)
 
 
+def test_reverse_mode_is_the_forward_jacobian_contracted():
+    # jax.grad through the loop runs it with one tangent per differentiated
+    # component (here the speed, in every lane at once: lanes are independent) and
+    # contracts (jaxwheel._engine.batching). Under vmap it is the same loop as
+    # vmap(jacfwd), so equal to rounding (1e-12); for the native batch jacfwd
+    # pushes one tangent per lane (3, not 1: another program, whose derivatives
+    # round otherwise, by up to 7e-11 measured on a batch of starts): 1e-9
+    speeds = SPEEDS[:3]
+
+    def native_next(speeds):
+        return jw.return_map(P.replace(speed=speeds), Z)[0]
+
+    native = jax.jacfwd(native_next)(speeds)  # lane, component, speed
+    np.testing.assert_allclose(
+        jax.grad(lambda s: jnp.sum(native_next(s)))(speeds),
+        native.sum(axis=(0, 1)),
+        rtol=1e-9,
+    )
+    np.testing.assert_allclose(
+        jax.vmap(jax.grad(lambda s: jnp.sum(_next(s))))(speeds),
+        jax.vmap(jax.jacfwd(_next))(speeds).sum(axis=1),
+        rtol=1e-12,
+    )
+
+
 def test_vmap_over_a_shared_option_falls_back_and_is_right():
     # tolerances are shared by the lanes of a native batch: a vmap over them uses
     # JAX's own rule, run by run

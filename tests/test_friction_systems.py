@@ -262,6 +262,38 @@ def test_vmap_and_gradients_of_a_general_system_against_differences():
     )
 
 
+def _belt_in_first_slip(m, k, vb, fs, fk, t1):
+    # stuck at x = 0 until k x = F_s (t_r = F_s/(k v_b)), then the oscillator
+    # centred at F_k/k from x = F_s/k at belt speed
+    omega, delta = jnp.sqrt(k / m), (fs - fk) / k
+    tau = t1 - fs / (k * vb)
+    x = fk / k + delta * jnp.cos(omega * tau) + vb / omega * jnp.sin(omega * tau)
+    v = -delta * omega * jnp.sin(omega * tau) + vb * jnp.cos(omega * tau)
+    return x, v
+
+
+def test_reverse_mode_through_a_stick_slip_event_against_the_closed_form():
+    # jax.jacrev of the state in the first slip phase in all five
+    # parameters and the end time, eager and under jit: the release time
+    # F_s/(k v_b) moves with them, so the event's sensitivity is part of the
+    # answer. The reference is the closed form's derivative; 1e-8 relative is what
+    # rtol = 1e-12 allows through one event.
+    def simulated(q, t1):
+        belt = jw.systems.BeltOscillator(*q)
+        return jw.simulate(belt, jnp.stack([0.0, q[2]]), t1, **TOL).x_final
+
+    def closed(q, t1):
+        return jnp.stack(_belt_in_first_slip(*q, t1))
+
+    q, t1 = (1.0, 4.0, 0.5, 2.0, 1.0), 2.5  # release at 1 s, slips until 3.36 s
+    np.testing.assert_allclose(simulated(q, t1), closed(q, t1), rtol=1e-10)
+    expected = jax.jacfwd(closed, argnums=(0, 1))(q, t1)
+    for jacrev in (jax.jacrev, lambda f, **kw: jax.jit(jax.jacrev(f, **kw))):
+        got = jacrev(simulated, argnums=(0, 1))(q, t1)
+        for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
+            np.testing.assert_allclose(g, e, rtol=1e-8, atol=1e-10)
+
+
 def test_state_size_is_checked_and_bad_parameters_are_named():
     belt = jw.systems.BeltOscillator(1.0, 4.0, 0.5, 2.0, 1.0)
     with pytest.raises(ValueError, match="last axis of size 2"):

@@ -66,7 +66,7 @@ class FilippovFlow(eqx.Module):
 
     Called as `flow(x, dt)`: `x` of shape `(*batch, n)`, `dt` a Python float (the
     time of flight, concrete); returns the states `dt` later, same shape.
-    Differentiable in forward mode (`jax.jvp`, `jax.jacfwd`). Its `noise(x)` gives
+    Differentiable in both modes, as [`jaxwheel.simulate`][]. Its `noise(x)` gives
     the integration noise [`jaxwheel.flow_largest_exponent`][] compares the
     separation with.
 

@@ -23,6 +23,21 @@ joins the lanes. Unbatched, $K$ is `jax.vmap` over the stack of `jax.jvp` of the
 which keeps the stop condition unbatched. So `vmap`, `jacfwd`, `vmap(jacfwd)`,
 `jacfwd(vmap)` and nested vmaps all run as one native batch. The loop run with
 tangents rolls its Runge-Kutta stages (`jaxwheel._engine.integrate`, `_run_lanes`).
+
+Reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`) linearizes the rule: the primal
+must not depend on the tangents and the tangent must be linear in them, which $K$,
+one `while_loop` over both, is not. When the rule's tangents are a linearization's
+unknowns (`_linearizing`) it runs $K$ with one tangent $e_j$ per component $u_j$ of
+the differentiated leaves instead, in every lane at once (lanes are independent, so
+one run gives every lane's column), and returns
+
+$$\dot\Phi = \sum_j \frac{\partial\Phi}{\partial u_j}\,\dot u_j,$$
+
+whose columns depend on the primal only: JAX keeps the loop on the known side and
+transposes the contraction. The rule can tell only when the linearization meets it
+itself; a jit between them (`jax.grad(jax.jit(f))`, or `_one_lane`'s own, which
+`run_lanes` skips under a staged linearization) hands the linearization the rule as
+a jaxpr traced for forward mode, which it cannot partially evaluate.
 """
 
 from collections.abc import Callable
@@ -35,6 +50,12 @@ import jax.tree_util as jtu
 import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
+
+
+try:  # JAX internals, only to tell a linearization from forward mode
+    from jax._src.interpreters import batching as _batch, partial_eval as _pe
+except ImportError:  # pragma: no cover
+    _batch = _pe = None
 
 
 def _any(tree) -> bool:
@@ -53,6 +74,21 @@ def _is_zero(t) -> bool:
     return isinstance(t, SymbolicZero) or (
         hasattr(t, "dtype") and t.dtype == jax.dtypes.float0
     )
+
+
+def _linearizing(tangent) -> bool:
+    """Whether `tangent` holds the unknown values of a partial evaluation: the JVP
+    rule is being linearized (`jax.grad`, `jax.vjp`, `jax.linearize`, eager or under
+    `jax.jit`), looking through `jax.vmap`'s tracers. Forward mode (`jax.jvp`,
+    `jax.jacfwd`) sees other tracers or arrays."""
+    if _pe is None or _batch is None:
+        return False
+    for t in jtu.tree_leaves(tangent, is_leaf=_is_zero):
+        while isinstance(t, _batch.BatchTracer):
+            t = t.val
+        if isinstance(t, _pe.JaxprTracer) and not t.pval.is_known():
+            return True
+    return False
 
 
 def _zero_tangent(like):
@@ -162,6 +198,8 @@ class _Entry:
             if not any(key):
                 out = primal(dyn)
                 return out, jtu.tree_map(_zero_tangent, out)
+            if _linearizing(tangent):
+                return self._columns_jvp(dyn, tangent, per_lane, key, mask)
             stack = jtu.tree_map(
                 lambda t, m: t[None] if m else None, tangent, mask, is_leaf=_is_zero
             )
@@ -175,6 +213,51 @@ class _Entry:
 
         primal.defjvp(primal_jvp, symbolic_zeros=True)
         return primal
+
+    def _columns_jvp(self, dyn, tangent, per_lane: bool, key, mask):
+        r"""The JVP as $\sum_j c_j \dot u_j$: the loop run with one tangent per
+        component $u_j$ of the differentiated leaves (lanes at once: they are
+        independent), contracted with the tangent's components per lane. Linear in the
+        tangent, so a linearization keeps the loop on its known side and transposes
+        only the contraction (module docstring)."""
+        flat, treedef = jtu.tree_flatten(dyn)
+        flat_tangent = treedef.flatten_up_to(tangent)
+        flat_mask = treedef.flatten_up_to(mask)
+        system, lanes, shared = dyn
+        lane_leading = (
+            [per_lane] * len(jtu.tree_leaves(system))
+            + [True] * len(jtu.tree_leaves(lanes))
+            + [False] * len(jtu.tree_leaves(shared))
+        )
+        n = jtu.tree_leaves(lanes)[0].shape[0]
+        chosen = [i for i, m in enumerate(flat_mask) if m]
+        events = [flat[i].shape[lane_leading[i] :] for i in chosen]
+        sizes = [int(np.prod(e, dtype=int)) for e in events]
+        d = sum(sizes)
+        stack, coefficients, start = [None] * len(flat), [], 0
+        for i, event, m in zip(chosen, events, sizes):
+            leaf = flat[i]
+            block = jnp.eye(m, dtype=leaf.dtype).reshape(m, *event)
+            if lane_leading[i]:
+                block = jnp.broadcast_to(block[:, None], (m, *leaf.shape))
+            stack[i] = jnp.zeros((d, *leaf.shape), leaf.dtype)
+            stack[i] = stack[i].at[start : start + m].set(block)
+            t = flat_tangent[i]
+            if lane_leading[i]:
+                coefficients.append(jnp.reshape(t, (n, m)).T)
+            else:
+                coefficients.append(jnp.broadcast_to(jnp.reshape(t, (m, 1)), (m, n)))
+            start += m
+        stack = jtu.tree_unflatten(treedef, stack)
+        coefficients = jnp.concatenate(coefficients, axis=0)
+        out, columns = self.tangents(per_lane, key, mask)((dyn, stack))
+
+        def contract(c, o):
+            if not _differentiable(o):
+                return _zero_tangent(o)
+            return jnp.einsum("dn...,dn->n...", c, coefficients.astype(c.dtype))
+
+        return out, jtu.tree_map(contract, columns, out)
 
     def primal(self, per_lane: bool):
         if per_lane not in self._primals:

@@ -255,10 +255,11 @@ def return_map(
 
     From the section point $x = (z_1, 0, z_2, z_3)$ on $\Sigma$ (whose mode follows
     the Filippov rules), integrate until the $k$-th next arrival on
-    $\{\dot y = 0, y \ge 0\}$ from $\dot y > 0$. Differentiable in forward mode:
-    `jax.jacfwd(lambda z: return_map(p, z)[0])(z)` is the Jacobian of the map,
-    switch-time sensitivities included. Its accuracy follows the tolerance: about
-    1e-3 relative at rtol = 1e-7, 1e-6 at 1e-10 (the default here).
+    $\{\dot y = 0, y \ge 0\}$ from $\dot y > 0$. Differentiable in both modes, as
+    [`jaxwheel.simulate`][]: `jax.jacfwd(lambda z: return_map(p, z)[0])(z)` is the
+    Jacobian of the map, switch-time sensitivities included. Its accuracy follows
+    the tolerance: about 1e-3 relative at rtol = 1e-7, 1e-6 at 1e-10 (the default
+    here).
 
     $$P^k(z) = z\bigl(\varphi_T(x)\bigr),\qquad x = (z_1, 0, z_2, z_3),$$
 

@@ -208,8 +208,12 @@ def simulate(
     stick when $|R| < F_s$ there, exit from stick when $|R|$ reaches $F_s$) is located
     on the dense output and the run restarts in the new mode (see
     [`jaxwheel.EventDrivenSolver`][]). Starting on $\Sigma$ picks the mode by the same
-    rules. The result is differentiable in forward mode (`jax.jvp`, `jax.jacfwd`) with
-    respect to `params`, `x0` and `t1`, including the switch-time sensitivities.
+    rules. The result is differentiable with respect to `params`, `x0` and `t1`,
+    including the switch-time sensitivities, in forward mode (`jax.jvp`,
+    `jax.jacfwd`) and in reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`; these
+    run the loop with one tangent per differentiated component: write
+    `jax.jit(jax.grad(f))`, not `jax.grad(jax.jit(f))`, see
+    `jaxwheel._engine.batching`).
 
     $$\dot x = f_{s(t)}(x),\qquad s \in \{+1, -1, 0\},$$
 
