@@ -11,6 +11,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import jaxwheel as jw
+from jaxwheel._misc import compile as jw_compile
 
 
 TOL = dict(rtol=1e-12, atol=1e-12)
@@ -272,7 +273,7 @@ def _belt_in_first_slip(m, k, vb, fs, fk, t1):
     return x, v
 
 
-def test_reverse_mode_through_a_stick_slip_event_against_the_closed_form():
+def test_reverse_mode_through_a_stick_slip_event_against_the_closed_form(monkeypatch):
     # jax.jacrev of the state in the first slip phase in all five
     # parameters and the end time, eager and under jit: the release time
     # F_s/(k v_b) moves with them, so the event's sensitivity is part of the
@@ -292,6 +293,12 @@ def test_reverse_mode_through_a_stick_slip_event_against_the_closed_form():
         got = jacrev(simulated, argnums=(0, 1))(q, t1)
         for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
             np.testing.assert_allclose(g, e, rtol=1e-8, atol=1e-10)
+    # the loop's own kernel takes its columns however many components there are
+    # (JAX's own linearization, the analyses' fallback beyond them, would fail)
+    monkeypatch.setattr(jw_compile, "_MAX_COLUMNS", 0)
+    again = jax.jacrev(simulated, argnums=(0, 1))(q, t1)
+    for g, e in zip(jax.tree.leaves(again), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(g, e, rtol=1e-8, atol=1e-10)
 
 
 def test_state_size_is_checked_and_bad_parameters_are_named():

@@ -618,7 +618,7 @@ def run_lanes(
     return batched_call(_run_lanes, system, lanes, shared, system_per_lane)
 
 
-@analysis_jit
+@analysis_jit(bounded=False)  # JAX's own linearization fails on the loop
 def _one_lane(system, lanes, shared, system_per_lane):
     # One lane, not under a vmap of its start or parameters (a `simulate`,
     # `poincare` or `return_map` of one start, and its `jax.jacfwd`): compiled with

@@ -163,9 +163,10 @@ class _AnalysisJit:
     # two filter_jits, made at first use (so that importing jaxwheel compiles
     # nothing): with the options where JAX compiles the call itself, plain where
     # the call is staged into an outer computation
-    def __init__(self, fun):
+    def __init__(self, fun, bounded: bool = True):
         functools.update_wrapper(self, fun)
         self._fun = fun
+        self._bounded = bounded
         self._jits = {}
 
     def _get(self, top: bool):
@@ -243,7 +244,8 @@ def _linearized_call(kernel: _AnalysisJit, trace, args, kwargs):
     `jax.custom_jvp` rules compute those columns anyway), and JAX is handed
     $\dot y = \sum_j (\partial y/\partial x_j)\,\dot x_j$, linear in the tangents,
     which it transposes for `jax.grad`. With nothing to differentiate, the primal
-    kernel; beyond `_MAX_COLUMNS` components, JAX's own linearization."""
+    kernel; beyond `_MAX_COLUMNS` components, JAX's own linearization, unless the
+    kernel is `bounded=False` (`analysis_jit`)."""
     from jax._src import core
     from jax._src.interpreters import ad
 
@@ -259,7 +261,7 @@ def _linearized_call(kernel: _AnalysisJit, trace, args, kwargs):
         tangents.append(t)
         mask.append(nonzero)
     d = sum(int(jnp.size(p)) for p, m in zip(primals, mask) if m)
-    if d > _MAX_COLUMNS:
+    if d > _MAX_COLUMNS and kernel._bounded:
         return _UNHANDLED
     a, k = jax.tree.unflatten(treedef, primals)
     with core.set_current_trace(trace.parent_trace):
@@ -280,10 +282,14 @@ def _linearized_call(kernel: _AnalysisJit, trace, args, kwargs):
     return eqx.combine(jax.tree.unflatten(out_def, tracers), rest)
 
 
-def analysis_jit(fun):
+def analysis_jit(fun=None, *, bounded: bool = True):
     """`equinox.filter_jit(fun)`, compiled with `analysis_compiler_options()` where
     JAX compiles the call itself (eagerly, or under an eager `jax.vmap` or
     `jax.jvp`/`jax.jacfwd`) and, as primal and columns, under an eager `jax.grad`,
     `jax.vjp` or `jax.linearize` (`_linearized_call`); staged into an outer
-    `jax.jit`, the outer compile's options apply, as for any nested jit."""
-    return _AnalysisJit(fun)
+    `jax.jit`, the outer compile's options apply, as for any nested jit.
+    `bounded=False` takes the columns for any number of components: for a kernel
+    that JAX's own linearization cannot differentiate (the event loop's)."""
+    if fun is None:
+        return functools.partial(analysis_jit, bounded=bounded)
+    return _AnalysisJit(fun, bounded)
