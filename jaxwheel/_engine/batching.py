@@ -27,9 +27,9 @@ tangents rolls its Runge-Kutta stages (`jaxwheel._engine.integrate`, `_run_lanes
 Reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`) linearizes the rule: the primal
 must not depend on the tangents and the tangent must be linear in them, which $K$,
 one `while_loop` over both, is not. When the rule's tangents are a linearization's
-unknowns (`_linearizing`) it runs $K$ with one tangent $e_j$ per component $u_j$ of
-the differentiated leaves instead, in every lane at once (lanes are independent, so
-one run gives every lane's column), and returns
+unknowns (`linearization_unknowns`) it runs $K$ with one tangent $e_j$ per
+component $u_j$ of the differentiated leaves instead, in every lane at once (lanes
+are independent, so one run gives every lane's column), and returns
 
 $$\dot\Phi = \sum_j \frac{\partial\Phi}{\partial u_j}\,\dot u_j,$$
 
@@ -51,11 +51,7 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-
-try:  # JAX internals, only to tell a linearization from forward mode
-    from jax._src.interpreters import batching as _batch, partial_eval as _pe
-except ImportError:  # pragma: no cover
-    _batch = _pe = None
+from .._misc.compile import linearization_unknowns
 
 
 def _any(tree) -> bool:
@@ -74,21 +70,6 @@ def _is_zero(t) -> bool:
     return isinstance(t, SymbolicZero) or (
         hasattr(t, "dtype") and t.dtype == jax.dtypes.float0
     )
-
-
-def _linearizing(tangent) -> bool:
-    """Whether `tangent` holds the unknown values of a partial evaluation: the JVP
-    rule is being linearized (`jax.grad`, `jax.vjp`, `jax.linearize`, eager or under
-    `jax.jit`), looking through `jax.vmap`'s tracers. Forward mode (`jax.jvp`,
-    `jax.jacfwd`) sees other tracers or arrays."""
-    if _pe is None or _batch is None:
-        return False
-    for t in jtu.tree_leaves(tangent, is_leaf=_is_zero):
-        while isinstance(t, _batch.BatchTracer):
-            t = t.val
-        if isinstance(t, _pe.JaxprTracer) and not t.pval.is_known():
-            return True
-    return False
 
 
 def _zero_tangent(like):
@@ -198,7 +179,7 @@ class _Entry:
             if not any(key):
                 out = primal(dyn)
                 return out, jtu.tree_map(_zero_tangent, out)
-            if _linearizing(tangent):
+            if linearization_unknowns(tangent):
                 return self._columns_jvp(dyn, tangent, per_lane, key, mask)
             stack = jtu.tree_map(
                 lambda t, m: t[None] if m else None, tangent, mask, is_leaf=_is_zero

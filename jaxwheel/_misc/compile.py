@@ -142,6 +142,24 @@ def staged_linearization() -> bool:
         return False
 
 
+def linearization_unknowns(tangents) -> bool:
+    """Whether `tangents` (a JVP rule's) hold the unknown values of a partial
+    evaluation: the rule is being linearized (`jax.grad`, `jax.vjp`,
+    `jax.linearize`), looking through `jax.vmap`'s tracers. Forward mode (`jax.jvp`,
+    `jax.jacfwd`) hands it other tracers or arrays."""
+    try:
+        from jax._src.interpreters import batching, partial_eval as pe
+
+        for t in jax.tree.leaves(tangents):
+            while isinstance(t, batching.BatchTracer):
+                t = t.val
+            if isinstance(t, pe.JaxprTracer) and not t.pval.is_known():
+                return True
+    except Exception:  # another JAX's internals: forward mode's form
+        pass
+    return False
+
+
 def unbatched(tree) -> bool:
     """Whether no array of `tree` carries a batch axis of an enclosing `jax.vmap`,
     looking through forward-mode tangents (`jax.jacfwd` batches only the tangents:
