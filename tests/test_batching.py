@@ -123,6 +123,23 @@ def test_reverse_mode_is_the_forward_jacobian_contracted():
     )
 
 
+def test_second_derivatives_through_the_loop_are_refused():
+    # the switch times' derivatives come from one Newton step off the root, exact to
+    # first order only: a nested jax.jvp used to return d2/dV2 of |x(1 s)|^2 as
+    # 0.0075610 (rtol 1e-11) where central differences of the gradient converge to
+    # 0.0076353 (h = 1e-2 ... 3e-4), 1 % off with 10 events; jax.hessian failed with
+    # a bare AssertionError. Both now say why.
+    def f(speed):
+        return jnp.sum(jw.simulate(P.replace(speed=speed), X0, 1.0).x_final ** 2)
+
+    def nested(speed):
+        return jax.jvp(lambda v: jax.jvp(f, (v,), (1.0,))[1], (speed,), (1.0,))[1]
+
+    for second in (nested, jax.hessian(f)):
+        with pytest.raises(NotImplementedError, match="Second derivatives"):
+            second(SPEEDS[0])
+
+
 def test_vmap_over_a_shared_option_falls_back_and_is_right():
     # tolerances are shared by the lanes of a native batch: a vmap over them uses
     # JAX's own rule, run by run

@@ -54,6 +54,20 @@ from jax.custom_derivatives import SymbolicZero
 from .._misc.compile import linearization_unknowns
 
 
+# A JVP of the tangent run is a second derivative through the loop. Differentiating
+# the plain run instead (a prototype, 2026-12-25) gave d2/dV2 of a final state 1 %
+# off a central difference of the gradient: each switch time's derivative comes from
+# one Newton step off the converged root, t* = t0 - g/g', exact to first order only
+# (its second derivative lacks g_tt t'^2 / g_t). Without this rule JAX's JVP of the
+# `custom_vmap` fails with a bare AssertionError.
+_SECOND_ORDER = (
+    "Second derivatives through the event-driven loop (jax.jacfwd of jax.jacfwd, "
+    "jax.hessian, forward over reverse) are not supported: the switch times' "
+    "derivatives are exact to first order only. Differentiate a first derivative by "
+    "central differences, or use the analyses' own rules."
+)
+
+
 def _any(tree) -> bool:
     return any(jtu.tree_leaves(tree))
 
@@ -323,7 +337,15 @@ class _Entry:
             not_batched = jtu.tree_map(lambda _: False, out)
             return (out, out_stack), (not_batched, _all_true(out_stack))
 
-        return with_tangents
+        @jax.custom_jvp
+        def first_order_only(args):
+            return with_tangents(args)
+
+        @first_order_only.defjvp
+        def _second_order(primals, tangents):
+            raise NotImplementedError(_SECOND_ORDER)
+
+        return first_order_only
 
 
 def batched_call(native: Callable, system, lanes: tuple, shared: tuple, per_lane: bool):

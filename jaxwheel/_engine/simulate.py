@@ -213,7 +213,9 @@ def simulate(
     `jax.jacfwd`) and in reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`; these
     run the loop with one tangent per differentiated component: write
     `jax.jit(jax.grad(f))`, not `jax.grad(jax.jit(f))`, see
-    `jaxwheel._engine.batching`).
+    `jaxwheel._engine.batching`). Second derivatives through the loop raise
+    `NotImplementedError` (the switch times' derivatives are exact to first order
+    only).
 
     $$\dot x = f_{s(t)}(x),\qquad s \in \{+1, -1, 0\},$$
 
