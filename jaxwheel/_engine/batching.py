@@ -37,7 +37,9 @@ whose columns depend on the primal only: JAX keeps the loop on the known side an
 transposes the contraction. The rule can tell only when the linearization meets it
 itself; a jit between them (`jax.grad(jax.jit(f))`, or `_one_lane`'s own, which
 `run_lanes` skips under a staged linearization) hands the linearization the rule as
-a jaxpr traced for forward mode, which it cannot partially evaluate.
+a jaxpr traced for forward mode, which it cannot partially evaluate: the rule's
+tangents pass through `forward_only`, which raises the reason there instead of
+JAX's generic "Linearization failed".
 """
 
 from collections.abc import Callable
@@ -51,7 +53,7 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-from .._misc.compile import linearization_unknowns
+from .._misc.compile import forward_only, linearization_unknowns
 
 
 # A JVP of the tangent run is a second derivative through the loop. Differentiating
@@ -65,6 +67,14 @@ _SECOND_ORDER = (
     "jax.hessian, forward over reverse) are not supported: the switch times' "
     "derivatives are exact to first order only. Differentiate a first derivative by "
     "central differences, or use the analyses' own rules."
+)
+
+# The forward-mode rule met by a linearization through a jit (module docstring)
+_FORWARD_ONLY = forward_only(
+    "Reverse mode (jax.grad, jax.vjp, jax.linearize) through the event-driven loop "
+    "cannot pass a jax.jit between it and the loop, as in jax.grad(jax.jit(f)): JAX "
+    "then hands the loop's derivative rule to the linearization as a jaxpr traced for "
+    "forward mode. Put the jit outside, jax.jit(jax.grad(f)), or leave it out."
 )
 
 
@@ -196,7 +206,10 @@ class _Entry:
             if linearization_unknowns(tangent):
                 return self._columns_jvp(dyn, tangent, per_lane, key, mask)
             stack = jtu.tree_map(
-                lambda t, m: t[None] if m else None, tangent, mask, is_leaf=_is_zero
+                lambda t, m: _FORWARD_ONLY(t)[None] if m else None,
+                tangent,
+                mask,
+                is_leaf=_is_zero,
             )
             out, out_stack = self.tangents(per_lane, key, mask)((dyn, stack))
             out_tangent = jtu.tree_map(

@@ -212,10 +212,10 @@ def simulate(
     including the switch-time sensitivities, in forward mode (`jax.jvp`,
     `jax.jacfwd`) and in reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`; these
     run the loop with one tangent per differentiated component: write
-    `jax.jit(jax.grad(f))`, not `jax.grad(jax.jit(f))`, see
-    `jaxwheel._engine.batching`). Second derivatives through the loop raise
-    `NotImplementedError` (the switch times' derivatives are exact to first order
-    only).
+    `jax.jit(jax.grad(f))`, not `jax.grad(jax.jit(f))`, which raises
+    `NotImplementedError`, see `jaxwheel._engine.batching`). Second derivatives
+    through the loop raise `NotImplementedError` (the switch times' derivatives are
+    exact to first order only).
 
     $$\dot x = f_{s(t)}(x),\qquad s \in \{+1, -1, 0\},$$
 
