@@ -140,26 +140,35 @@ def test_second_derivatives_through_the_loop_are_refused():
             second(SPEEDS[0])
 
 
-def test_reverse_mode_through_a_users_jit_says_where_to_put_the_jit():
+def test_reverse_mode_through_a_users_jit():
     # jax.grad(jax.jit(f)) hands the loop's JVP rule to the linearization as a jaxpr
-    # traced for forward mode, which cannot be transposed: it used to fail with
-    # JAX's generic "Linearization failed to produce known values"; it now names the
-    # remedy. The remedy, jax.jit(jax.grad(f)), is the eager gradient's program but
-    # compiled once: equal to the tolerance's accuracy (1e-6 relative at rtol 1e-10),
-    # and forward mode through the same jit, one JVP, is the gradient's dot with its
-    # direction (the same loop with one tangent, another with one per component)
+    # traced once for both modes; it used to fail with JAX's "Linearization failed
+    # to produce known values". The rule's primitive (jaxwheel._misc.joint_jvp)
+    # takes the columns form there. References: jax.jit(jax.grad(f)) is the same
+    # program (equal to rounding, 1e-13), forward mode through the same jit (one
+    # tangent, the joint loop) its dot with the direction (1e-9: another loop, the
+    # same steps), the eager gradient another program (1e-6 relative at rtol 1e-10);
+    # vmapped, it is vmap of jacfwd (1e-9) and grad of a vmapped jit's sum
     def f(speed):
         out = jw.simulate(P.replace(speed=speed), X0, 0.5, rtol=1e-10, atol=1e-10)
         return jnp.sum(out.x_final**2)
 
-    for reverse in (jax.grad, lambda g: lambda v: jax.vjp(g, v)[1](1.0)):
-        with pytest.raises(NotImplementedError, match=r"jax\.jit\(jax\.grad\(f\)\)"):
-            reverse(jax.jit(f))(SPEEDS[0])
-    grad = float(jax.jit(jax.grad(f))(SPEEDS[0]))
+    grad = float(jax.grad(jax.jit(f))(SPEEDS[0]))
     assert grad != 0.0
-    assert float(jax.grad(f)(SPEEDS[0])) == pytest.approx(grad, rel=1e-6)
+    assert float(jax.jit(jax.grad(f))(SPEEDS[0])) == pytest.approx(grad, rel=1e-13)
+    _, vjp = jax.vjp(jax.jit(f), SPEEDS[0])
+    assert float(vjp(1.0)[0]) == pytest.approx(grad, rel=1e-13)
     tangent = float(jax.jvp(jax.jit(f), (SPEEDS[0],), (1.0,))[1])
     assert tangent == pytest.approx(grad, rel=1e-9)
+    assert float(jax.grad(f)(SPEEDS[0])) == pytest.approx(grad, rel=1e-6)
+    speeds = SPEEDS[:2]
+    forward = jax.vmap(jax.jacfwd(f))(speeds)
+    np.testing.assert_allclose(
+        jax.vmap(jax.grad(jax.jit(f)))(speeds), forward, rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        jax.grad(lambda s: jnp.sum(jax.vmap(jax.jit(f))(s)))(speeds), forward, rtol=1e-9
+    )
 
 
 def test_vmap_over_a_shared_option_falls_back_and_is_right():

@@ -26,20 +26,17 @@ tangents rolls its Runge-Kutta stages (`jaxwheel._engine.integrate`, `_run_lanes
 
 Reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`) linearizes the rule: the primal
 must not depend on the tangents and the tangent must be linear in them, which $K$,
-one `while_loop` over both, is not. When the rule's tangents are a linearization's
-unknowns (`linearization_unknowns`) it runs $K$ with one tangent $e_j$ per
+one `while_loop` over both, is not. There the loop runs with one tangent $e_j$ per
 component $u_j$ of the differentiated leaves instead, in every lane at once (lanes
-are independent, so one run gives every lane's column), and returns
+are independent, so one run gives every lane's column), and the rule returns
 
 $$\dot\Phi = \sum_j \frac{\partial\Phi}{\partial u_j}\,\dot u_j,$$
 
 whose columns depend on the primal only: JAX keeps the loop on the known side and
-transposes the contraction. The rule can tell only when the linearization meets it
-itself; a jit between them (`jax.grad(jax.jit(f))`, or `_one_lane`'s own, which
-`run_lanes` skips under a staged linearization) hands the linearization the rule as
-a jaxpr traced for forward mode, which it cannot partially evaluate: the rule's
-tangents pass through `forward_only`, which raises the reason there instead of
-JAX's generic "Linearization failed".
+transposes the contraction. The rule binds both forms as one primitive
+(`jaxwheel._misc.joint_jvp`), since JAX traces it once for both modes wherever a jit
+lies between the differentiation and the loop (`jax.grad(jax.jit(f))`, and the
+library's own jits): forward mode runs $K$, a linearization the columns.
 """
 
 from collections.abc import Callable
@@ -53,7 +50,7 @@ import numpy as np
 from jax.custom_batching import custom_vmap
 from jax.custom_derivatives import SymbolicZero
 
-from .._misc.compile import forward_only, linearization_unknowns
+from .._misc.joint_jvp import joint_jvp
 
 
 # A JVP of the tangent run is a second derivative through the loop. Differentiating
@@ -67,14 +64,6 @@ _SECOND_ORDER = (
     "jax.hessian, forward over reverse) are not supported: the switch times' "
     "derivatives are exact to first order only. Differentiate a first derivative by "
     "central differences, or use the analyses' own rules."
-)
-
-# The forward-mode rule met by a linearization through a jit (module docstring)
-_FORWARD_ONLY = forward_only(
-    "Reverse mode (jax.grad, jax.vjp, jax.linearize) through the event-driven loop "
-    "cannot pass a jax.jit between it and the loop, as in jax.grad(jax.jit(f)): JAX "
-    "then hands the loop's derivative rule to the linearization as a jaxpr traced for "
-    "forward mode. Put the jit outside, jax.jit(jax.grad(f)), or leave it out."
 )
 
 
@@ -203,34 +192,19 @@ class _Entry:
             if not any(key):
                 out = primal(dyn)
                 return out, jtu.tree_map(_zero_tangent, out)
-            if linearization_unknowns(tangent):
-                return self._columns_jvp(dyn, tangent, per_lane, key, mask)
-            stack = jtu.tree_map(
-                lambda t, m: _FORWARD_ONLY(t)[None] if m else None,
-                tangent,
-                mask,
-                is_leaf=_is_zero,
-            )
-            out, out_stack = self.tangents(per_lane, key, mask)((dyn, stack))
-            out_tangent = jtu.tree_map(
-                lambda t, o: t[0] if _differentiable(o) else _zero_tangent(o),
-                out_stack,
-                out,
-            )
-            return out, out_tangent
+            return self._jvp(dyn, tangent, per_lane, key, mask)
 
         primal.defjvp(primal_jvp, symbolic_zeros=True)
         return primal
 
-    def _columns_jvp(self, dyn, tangent, per_lane: bool, key, mask):
-        r"""The JVP as $\sum_j c_j \dot u_j$: the loop run with one tangent per
-        component $u_j$ of the differentiated leaves (lanes at once: they are
-        independent), contracted with the tangent's components per lane. Linear in the
-        tangent, so a linearization keeps the loop on its known side and transposes
-        only the contraction (module docstring)."""
+    def _jvp(self, dyn, tangent, per_lane: bool, key, mask):
+        r"""The rule's JVP as `joint_jvp`: forward mode runs $K$ with the tangent;
+        a linearization runs it with one tangent per component $u_j$ of the
+        differentiated leaves (lanes at once: they are independent) and contracts
+        with the tangent's components per lane (module docstring)."""
         flat, treedef = jtu.tree_flatten(dyn)
         flat_tangent = treedef.flatten_up_to(tangent)
-        flat_mask = treedef.flatten_up_to(mask)
+        chosen = [i for i, m in enumerate(treedef.flatten_up_to(mask)) if m]
         system, lanes, shared = dyn
         lane_leading = (
             [per_lane] * len(jtu.tree_leaves(system))
@@ -238,34 +212,79 @@ class _Entry:
             + [False] * len(jtu.tree_leaves(shared))
         )
         n = jtu.tree_leaves(lanes)[0].shape[0]
-        chosen = [i for i, m in enumerate(flat_mask) if m]
         events = [flat[i].shape[lane_leading[i] :] for i in chosen]
         sizes = [int(np.prod(e, dtype=int)) for e in events]
-        d = sum(sizes)
-        stack, coefficients, start = [None] * len(flat), [], 0
-        for i, event, m in zip(chosen, events, sizes):
-            leaf = flat[i]
-            block = jnp.eye(m, dtype=leaf.dtype).reshape(m, *event)
-            if lane_leading[i]:
-                block = jnp.broadcast_to(block[:, None], (m, *leaf.shape))
-            stack[i] = jnp.zeros((d, *leaf.shape), leaf.dtype)
-            stack[i] = stack[i].at[start : start + m].set(block)
-            t = flat_tangent[i]
-            if lane_leading[i]:
-                coefficients.append(jnp.reshape(t, (n, m)).T)
-            else:
-                coefficients.append(jnp.broadcast_to(jnp.reshape(t, (m, 1)), (m, n)))
-            start += m
-        stack = jtu.tree_unflatten(treedef, stack)
-        coefficients = jnp.concatenate(coefficients, axis=0)
-        out, columns = self.tangents(per_lane, key, mask)((dyn, stack))
+        run = self.tangents(per_lane, key, mask)
+        outputs = {}
 
-        def contract(c, o):
-            if not _differentiable(o):
-                return _zero_tangent(o)
-            return jnp.einsum("dn...,dn->n...", c, coefficients.astype(c.dtype))
+        def split(out, out_stack, pick):
+            out_leaves, out_def = jtu.tree_flatten(out)
+            stacks = out_def.flatten_up_to(out_stack)
+            outputs["def"] = out_def
+            tangents = [
+                pick(t) for t, o in zip(stacks, out_leaves) if _differentiable(o)
+            ]
+            return out_leaves, tangents
 
-        return out, jtu.tree_map(contract, columns, out)
+        def loop(leaves, stack):
+            return run(
+                (
+                    jtu.tree_unflatten(treedef, leaves),
+                    jtu.tree_unflatten(treedef, stack),
+                )
+            )
+
+        def forward(*args):
+            stack = [None] * len(flat)
+            for i, t in zip(chosen, args[len(flat) :]):
+                stack[i] = t[None]
+            return split(*loop(args[: len(flat)], stack), lambda t: t[0])
+
+        def columns(*leaves):
+            d = sum(sizes)
+            stack, start = [None] * len(flat), 0
+            for i, event, m in zip(chosen, events, sizes):
+                leaf = leaves[i]
+                block = jnp.eye(m, dtype=leaf.dtype).reshape(m, *event)
+                if lane_leading[i]:
+                    block = jnp.broadcast_to(block[:, None], (m, *leaf.shape))
+                stack[i] = jnp.zeros((d, *leaf.shape), leaf.dtype)
+                stack[i] = stack[i].at[start : start + m].set(block)
+                start += m
+            return split(*loop(leaves, stack), lambda c: c)
+
+        def contract(cols, tangents):
+            coefficients = []
+            for i, t, m in zip(chosen, tangents, sizes):
+                if lane_leading[i]:
+                    coefficients.append(jnp.reshape(t, (n, m)).T)
+                else:
+                    coefficients.append(
+                        jnp.broadcast_to(jnp.reshape(t, (m, 1)), (m, n))
+                    )
+            coefficients = jnp.concatenate(coefficients, axis=0)
+            return [
+                jnp.einsum("dn...,dn->n...", c, coefficients.astype(c.dtype))
+                for c in cols
+            ]
+
+        out_leaves, tangents = joint_jvp(
+            forward,
+            columns,
+            contract,
+            flat,
+            [flat_tangent[i] for i in chosen],
+            _SECOND_ORDER,
+        )
+        tangents = iter(tangents)
+        out_tangent = [
+            next(tangents) if _differentiable(o) else _zero_tangent(o)
+            for o in out_leaves
+        ]
+        return (
+            jtu.tree_unflatten(outputs["def"], out_leaves),
+            jtu.tree_unflatten(outputs["def"], out_tangent),
+        )
 
     def primal(self, per_lane: bool):
         if per_lane not in self._primals:

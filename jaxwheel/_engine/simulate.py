@@ -211,9 +211,8 @@ def simulate(
     rules. The result is differentiable with respect to `params`, `x0` and `t1`,
     including the switch-time sensitivities, in forward mode (`jax.jvp`,
     `jax.jacfwd`) and in reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`; these
-    run the loop with one tangent per differentiated component: write
-    `jax.jit(jax.grad(f))`, not `jax.grad(jax.jit(f))`, which raises
-    `NotImplementedError`, see `jaxwheel._engine.batching`). Second derivatives
+    run the loop with one tangent per differentiated component, with jits on
+    either side, see `jaxwheel._engine.batching`). Second derivatives
     through the loop raise `NotImplementedError` (the switch times' derivatives are
     exact to first order only).
 

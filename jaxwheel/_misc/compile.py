@@ -46,7 +46,6 @@ linearization, later calls 0.17-0.18 against 0.19-0.33 s; of the Hopf speed 10.3
 """
 
 import functools
-from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -141,61 +140,6 @@ def staged_linearization() -> bool:
         )
     except Exception:  # another JAX's internals
         return False
-
-
-def linearization_unknowns(tangents) -> bool:
-    """Whether `tangents` (a JVP rule's) hold the unknown values of a partial
-    evaluation: the rule is being linearized (`jax.grad`, `jax.vjp`,
-    `jax.linearize`), looking through `jax.vmap`'s tracers. Forward mode (`jax.jvp`,
-    `jax.jacfwd`) hands it other tracers or arrays."""
-    try:
-        from jax._src.interpreters import batching, partial_eval as pe
-
-        for t in jax.tree.leaves(tangents):
-            while isinstance(t, batching.BatchTracer):
-                t = t.val
-            if isinstance(t, pe.JaxprTracer) and not t.pval.is_known():
-                return True
-    except Exception:  # another JAX's internals: forward mode's form
-        pass
-    return False
-
-
-def forward_only(message: str) -> Callable:
-    """The identity on a JVP rule's tangents, which raises `NotImplementedError(
-    message)` when a linearization partially evaluates it with the tangents unknown.
-
-    A rule that runs its loop jointly with the tangents (forward mode) cannot be
-    linearized, and JAX hands a linearization such a rule as a jaxpr, traced once for
-    both modes, when a jit lies between them (`jax.grad(jax.jit(f))`): the partial
-    evaluation then fails deep inside JAX with a generic message. Marking the tangents
-    puts the reason where it fails. Forward mode, `jax.vmap` and transposition see the
-    identity. Without JAX's internals, the identity."""
-    try:
-        from jax._src.interpreters import partial_eval as pe
-        from jax.extend.core import Primitive
-        from jax.interpreters import ad, batching, mlir
-
-        prim = Primitive("jaxwheel_forward_only")
-        prim.def_impl(lambda x: x)
-        prim.def_abstract_eval(lambda aval: aval)
-        mlir.register_lowering(prim, lambda ctx, x: [x])
-        ad.deflinear2(prim, lambda ct, x: [ct])
-        batching.primitive_batchers[prim] = lambda args, dims: (
-            prim.bind(*args),
-            dims[0],
-        )
-
-        def partial_eval(trace, tracer):
-            known = tracer.pval.get_known()
-            if known is None:
-                raise NotImplementedError(message)
-            return prim.bind(known)
-
-        pe.custom_partial_eval_rules[prim] = partial_eval
-    except Exception:  # another JAX's internals: JAX's own message
-        return lambda x: x
-    return prim.bind
 
 
 def unbatched(tree) -> bool:
