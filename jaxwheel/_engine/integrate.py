@@ -38,7 +38,7 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
-from .._misc.compile import analysis_jit, staged_linearization, unbatched
+from .._misc.compile import analysis_jit, unbatched
 from .._misc.traced import traced_float, traced_int, traced_numbers
 from .batching import batched_call
 from .friction_system import AbstractDryFrictionSystem
@@ -610,11 +610,8 @@ def run_lanes(
     alg = traced_numbers(alg)
     lanes = (x0, t0, t_end, mode0, dt0, transient, num_target)
     shared = (save_ts, section, alg, opts)
-    if x0.shape[0] == 1 and unbatched((system, lanes)) and not staged_linearization():
+    if x0.shape[0] == 1 and unbatched((system, lanes)):
         return _one_lane(system, lanes, shared, system_per_lane)
-    # a staged linearization must meet the loop entry's JVP rule itself, not its
-    # jaxpr inside `_one_lane`'s jit: only then can the rule tell reverse mode from
-    # forward mode and give it the linear form (`jaxwheel._engine.batching`)
     return batched_call(_run_lanes, system, lanes, shared, system_per_lane)
 
 

@@ -126,22 +126,6 @@ def _eager_linearize():
     return None
 
 
-def staged_linearization() -> bool:
-    """Whether the call is traced by a `jax.grad`/`jax.vjp`/`jax.linearize` staged
-    into an outer computation (e.g. `jax.jit(jax.grad(f))`): such a linearization
-    meets a nested jit's `jax.custom_jvp` rules as jaxprs traced for forward mode."""
-    try:
-        from jax._src import core
-        from jax._src.interpreters import ad
-
-        trace = core.trace_ctx.trace
-        return isinstance(trace, ad.LinearizeTrace) and not _reaches_eval(
-            trace.parent_trace
-        )
-    except Exception:  # another JAX's internals
-        return False
-
-
 def unbatched(tree) -> bool:
     """Whether no array of `tree` carries a batch axis of an enclosing `jax.vmap`,
     looking through forward-mode tangents (`jax.jacfwd` batches only the tangents:
