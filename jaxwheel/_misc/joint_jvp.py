@@ -76,22 +76,32 @@ def _primitive():
         primal_axes = dims[n_const : n_const + n_primal]
         tangent_axes = dims[n_const + n_primal :]
         size = axis_data.size
-        # a batched primal batches every output (as columns' vmap will); batched
-        # tangents alone batch only the output tangents (as `jax.jacfwd` wants)
-        if any(d is not None for d in primal_axes):
-            out_axes = [0] * len(jaxpr.out_avals)
+        # The layout a linearization's columns and contraction will give: a batched
+        # primal batches every output (columns' vmap), batched tangents alone every
+        # output tangent (the contraction's vmap), nothing batched nothing (a while
+        # loop's first pass): what is not forced must come out unbatched.
+        primal_batched = any(d is not None for d in primal_axes)
+        tangent_batched = any(d is not None for d in tangent_axes)
+        n_tangent = len(jaxpr.out_avals) - n_out
+        natural = batching.zero_if_mapped
+        column_axis = None
+        if primal_batched:
+            out_axes = [0] * (n_out + n_tangent)
             columns = jax.vmap(columns, in_axes=list(primal_axes), axis_size=size)
             column_axis = 0
+        elif tangent_batched:
+            out_axes = [natural] * n_out + [0] * n_tangent
         else:
-            out_axes = [batching.zero_if_mapped] * n_out
-            out_axes += [0] * (len(jaxpr.out_avals) - n_out)
-            column_axis = None
-        contract = jax.vmap(
-            contract, in_axes=(column_axis, list(tangent_axes)), axis_size=size
-        )
+            out_axes = [natural] * (n_out + n_tangent)
+        if primal_batched or tangent_batched:
+            contract = jax.vmap(
+                contract, in_axes=(column_axis, list(tangent_axes)), axis_size=size
+            )
         closed, batched = batching.batch_jaxpr_axes(jaxpr, axis_data, dims, out_axes)
-        if column_axis is None and any(batched[:n_out]):
-            raise NotImplementedError(params["second_order"])  # not met: guarded
+        unforced = [a is natural for a in out_axes]
+        if any(b and u for b, u in zip(batched, unforced)):
+            # not met: the joint run's own batching rules give this layout
+            raise NotImplementedError(params["second_order"])
         new_jaxpr = core.ClosedJaxpr(pe.convert_constvars_jaxpr(closed.jaxpr), ())
         params.update(n_const=len(closed.consts) + n_const)
         outs = prim.bind(
